@@ -1,0 +1,157 @@
+"""The interfaces of the components that plugins register, one per stage of a job.
+
+A plugin registers a *factory* for each component (see hookspecs.py); the core builds
+only the components the cell config selects, so an unused plugin costs nothing at
+start-up. Every component follows the same lifecycle, after ROS 2 lifecycle nodes:
+
+    factory(context) -> configure() -> activate() -> ... work ... -> deactivate() -> shutdown()
+
+``configure`` loads weights and checks settings; ``activate`` opens devices (connects
+the robot, starts the camera); ``deactivate`` closes them; ``shutdown`` frees the rest.
+Long work lives on these objects, never in hooks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+from mlmd.model import (
+    ActionSequence,
+    Demo,
+    DetectedScene,
+    ExecutionReport,
+    JobRequest,
+    Plan,
+    Prompt,
+    SceneCapture,
+    TaskLabel,
+)
+
+if TYPE_CHECKING:
+    from mlmd.config import CellConfig
+
+
+class StageError(Exception):
+    """A stage cannot go on with this job; the message is the job's failure reason."""
+
+
+class NeedsOperator(Exception):
+    """A stage cannot decide alone and holds the job for the operator (confirm or override)."""
+
+
+@dataclass(frozen=True)
+class ComponentContext:
+    """What a factory gets: the whole cell, this component's own settings, and where to
+    keep files (``data_dir``: weights caches, recordings; under the state directory)."""
+
+    cell: CellConfig
+    settings: Mapping[str, object]
+    data_dir: Path
+    name: str
+
+
+class Component:
+    """Base class with a no-op lifecycle; components override what they need."""
+
+    def configure(self) -> None:
+        """Load weights, validate settings. Raise ``mlmd.config.ConfigError`` on bad settings."""
+
+    def activate(self) -> None:
+        """Open devices and connections."""
+
+    def deactivate(self) -> None:
+        """Close devices and connections; must be safe to call twice."""
+
+    def shutdown(self) -> None:
+        """Free everything else."""
+
+
+@runtime_checkable
+class DemoSource(Protocol):
+    """Gives the demonstration video of a job: from its folder, or recorded by a camera."""
+
+    def get_demo(self, job: JobRequest) -> Demo: ...
+
+
+@runtime_checkable
+class SceneSource(Protocol):
+    """Gives an RGB-D capture of the current scene, with intrinsics and camera pose."""
+
+    def capture(self, job: JobRequest) -> SceneCapture: ...
+
+
+@runtime_checkable
+class DemoClassifier(Protocol):
+    """Classifies a demo into a video type and so a task (the paper's VCM)."""
+
+    def classify(self, demo: Demo, job: JobRequest) -> TaskLabel: ...
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """Finds objects in a capture, with classes, categories, heights and base-frame
+    positions (the paper's ODM)."""
+
+    def detect(self, capture: SceneCapture) -> DetectedScene: ...
+
+
+@runtime_checkable
+class TaskTemplate(Protocol):
+    """One task of the paper: its number, video type, template and goal.
+
+    ``fill`` builds the prompt from the detected scene and the demo (raising
+    ``StageError`` when it cannot be filled, ``NeedsOperator`` when it is ambiguous);
+    ``goal_reached`` decides success from the final object poses.
+    """
+
+    task: int
+    video_type: str
+    template: str
+
+    def fill(self, demo: Demo, scene: DetectedScene, job: JobRequest) -> Prompt: ...
+
+    def goal_reached(self, prompt: Prompt, scene: DetectedScene, report: ExecutionReport) -> bool: ...
+
+
+@runtime_checkable
+class ActionPredictor(Protocol):
+    """Reads a prompt grounded in the detected scene and predicts pick-and-place steps."""
+
+    def predict(self, prompt: Prompt, scene: DetectedScene, demo: Demo) -> ActionSequence: ...
+
+
+@runtime_checkable
+class MotionPlanner(Protocol):
+    """Turns pick-and-place steps into checked, time-parameterised robot motion."""
+
+    def plan(self, actions: ActionSequence, scene: DetectedScene) -> Plan: ...
+
+
+@runtime_checkable
+class RobotBackend(Protocol):
+    """Executes a plan on a robot (real or simulated).
+
+    ``stop`` may be called from another thread at any time and must bring the robot to
+    a safe stop at once; ``execute`` then returns a report with ``completed=False``.
+    """
+
+    def execute(self, plan: Plan, scene: DetectedScene) -> ExecutionReport: ...
+
+    def stop(self) -> None: ...
+
+
+Factory = Callable[[ComponentContext], object]
+
+#: Each kind of component: the cell-config stage key, and the protocol it implements.
+KINDS: Mapping[str, type] = {
+    "demo_source": DemoSource,
+    "scene_source": SceneSource,
+    "classifier": DemoClassifier,
+    "detector": Detector,
+    "predictor": ActionPredictor,
+    "planner": MotionPlanner,
+    "backend": RobotBackend,
+}

@@ -1,0 +1,125 @@
+"""The files of a job: its input folder (as dropped in the inbox) and its record folder.
+
+An input folder holds::
+
+    demo.mp4            the demonstration video (.mp4, .avi, .mkv or .mov)
+    scene_rgb.png       the current scene, colour        (optional where a camera captures)
+    scene_depth.png     the current scene, 16-bit depth in millimetres
+    job.yaml            optional: nouns, task override, plugin options
+    READY               optional: take the folder at once instead of waiting for it to settle
+
+Each job's record lives in ``<state_dir>/jobs/<job id>/``: ``input/`` (the folder, moved
+there so it is never taken twice), ``stages/`` (each stage's output, written before the
+transition that follows it is journaled) and whatever the stages save for the operator.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import secrets
+import tempfile
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from mlmd.config import ConfigError
+from mlmd.model import TASKS, JobRequest
+
+JOB_YAML = "job.yaml"
+READY_MARKER = "READY"
+DEMO_NAMES = tuple(f"demo{ext}" for ext in (".mp4", ".avi", ".mkv", ".mov"))
+SCENE_RGB = "scene_rgb.png"
+SCENE_DEPTH = "scene_depth.png"
+JOB_KEYS = ("nouns", "task", "options")
+
+
+def new_job_id() -> str:
+    """A sortable, unique job id: UTC time plus random hex."""
+    return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + secrets.token_hex(3)
+
+
+def find_demo(folder: Path) -> Path | None:
+    """The demo video in a job folder, if there is one."""
+    for name in DEMO_NAMES:
+        if (folder / name).is_file():
+            return folder / name
+    return None
+
+
+def read_job_options(folder: Path) -> dict[str, Any]:
+    """Read and check ``job.yaml``: ``nouns`` (list of strings), ``task`` (1-6), ``options``."""
+    path = folder / JOB_YAML
+    if not path.exists():
+        return {}
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(path, "", f"not valid YAML: {getattr(exc, 'problem', exc)}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(path, "", f"expected a mapping with keys {list(JOB_KEYS)}")
+    for key in data:
+        if key not in JOB_KEYS:
+            raise ConfigError(path, str(key), f"unknown key; expected one of {list(JOB_KEYS)}")
+    nouns = data.get("nouns", [])
+    if not isinstance(nouns, list) or not all(isinstance(n, str) and n.strip() for n in nouns):
+        raise ConfigError(path, "nouns", f"expected a list of non-empty strings, got {nouns!r}")
+    task = data.get("task")
+    if task is not None and (isinstance(task, bool) or task not in TASKS):
+        raise ConfigError(path, "task", f"expected a task number in {sorted(TASKS)}, got {task!r}")
+    options = data.get("options", {})
+    if not isinstance(options, dict):
+        raise ConfigError(path, "options", f"expected a mapping, got {options!r}")
+    return {"nouns": [n.strip() for n in nouns], "task": task, "options": options}
+
+
+def request_from_record(job_id: str, folder: Path, request: Mapping[str, Any], origin: str) -> JobRequest:
+    """The JobRequest of a journaled job (its request JSON and its input folder)."""
+    return JobRequest(
+        job_id=job_id,
+        folder=folder,
+        nouns=tuple(request.get("nouns", ())),
+        task_override=request.get("task"),
+        options=dict(request.get("options", {})),
+        origin=origin,
+    )
+
+
+class JobStore:
+    """The record folders of all jobs, under ``<state_dir>/jobs``."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        root.mkdir(parents=True, exist_ok=True)
+
+    def folder(self, job_id: str) -> Path:
+        return self.root / job_id
+
+    def input_folder(self, job_id: str) -> Path:
+        return self.folder(job_id) / "input"
+
+    def save_stage(self, job_id: str, state: str, value: object) -> None:
+        """Save a stage's output atomically (write, fsync, rename)."""
+        target = self.folder(job_id) / "stages" / f"{state}.pkl"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{state}.")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def load_stage(self, job_id: str, state: str) -> Any:
+        """Load a stage's saved output; ``KeyError`` when the stage has not finished."""
+        path = self.folder(job_id) / "stages" / f"{state}.pkl"
+        if not path.exists():
+            raise KeyError(f"job {job_id} has no saved output of {state}")
+        with path.open("rb") as f:
+            return pickle.load(f)  # our own files, written by save_stage
