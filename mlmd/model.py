@@ -344,6 +344,9 @@ class Move:
     step_index: int
     phase: str
     trajectory: JointTrajectory
+    #: the tool centre point at every trajectory sample (N, 3), base frame, from the
+    #: planner's forward kinematics; the safety gate checks it against the workspace.
+    tcp_positions: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

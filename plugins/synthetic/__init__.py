@@ -1,0 +1,1 @@
+"""The synthetic cell: rendered demos and RGB-D scenes with full ground truth (issue 3)."""
