@@ -10,7 +10,8 @@ Three holding states wait for the operator:
 * ``CONFIRM_PLAN``: the cell holds every job before execution. ``confirm`` executes,
   ``reject`` aborts.
 * ``INTERRUPTED``: the daemon died while the job was executing. The robot may have
-  moved, so nothing is sent again until an operator confirms, which plans afresh.
+  moved, so nothing is sent again until an operator confirms; the job then captures
+  the scene again, detects and plans afresh from where things are now.
 
 Every transition is a (state, outcome) pair in :data:`TRANSITIONS`; anything else
 raises :class:`TransitionError`.
@@ -72,7 +73,7 @@ _DECLARED: Mapping[State, Mapping[Outcome, State]] = {
     _S.PLAN: {_O.OK: _S.EXECUTE, _O.HOLD: _S.CONFIRM_PLAN},
     _S.CONFIRM_PLAN: {_O.CONFIRM: _S.EXECUTE, _O.REJECT: _S.ABORTED},
     _S.EXECUTE: {_O.OK: _S.DONE, _O.CRASH: _S.INTERRUPTED},
-    _S.INTERRUPTED: {_O.CONFIRM: _S.PLAN, _O.REJECT: _S.ABORTED},
+    _S.INTERRUPTED: {_O.CONFIRM: _S.DETECT, _O.REJECT: _S.ABORTED},
 }
 
 

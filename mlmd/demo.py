@@ -1,0 +1,85 @@
+"""``mlmd demo``: one full job on a cell, stage by stage, printing what each stage did.
+
+The job is the same a daemon would run (same runner, same journal, same record layout)
+but in this process, in a fresh state directory. The job folder holds only a job.yaml
+whose options ask the cell's sources for a demo of ``task``; the embedded simulated
+cell's synthetic camera renders it. A stage with no installed component is reported
+plainly and the job stops there: nothing pretends to be a stage it is not.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import yaml
+
+from mlmd.config import CellConfig
+from mlmd.jobfiles import JOB_YAML, JobStore, new_job_id
+from mlmd.journal import Journal
+from mlmd.machine import HOLDING, TERMINAL, WORKING, State
+from mlmd.plugins import Plugins
+from mlmd.runner import STAGE_KINDS, JobRunner, build_components
+
+
+def _missing(state: State, components: dict, plugins: Plugins, cell: CellConfig) -> list[str]:
+    missing = [
+        f"no {kind} named {getattr(cell.stages, kind).use!r} is installed"
+        for kind in STAGE_KINDS[state]
+        if kind not in components
+    ]
+    if state == State.PROMPT and not plugins.task_templates():
+        missing.append("no task templates are installed")
+    return missing
+
+
+def run_demo(
+    cell: CellConfig, state_dir: Path, task: int = 1, seed: int = 7, lighting: str = "bright"
+) -> int:
+    """Run one job end to end; return 0 when it reached DONE, 1 otherwise."""
+    plugins = Plugins()
+    print(f"mlmd demo: cell {cell.name!r} ({cell.source}), task {task}, seed {seed}, {lighting}")
+    print(f"record: {state_dir}")
+    components = build_components(cell, plugins, state_dir / "data", missing_ok=True)
+    for component in components.values():
+        getattr(component, "activate", lambda: None)()
+    journal = Journal(state_dir / "journal.db")
+    store = JobStore(state_dir / "jobs")
+    job_id = new_job_id()
+    folder = store.input_folder(job_id)
+    folder.mkdir(parents=True)
+    request = {"options": {"task": task, "seed": seed, "lighting": lighting}}
+    (folder / JOB_YAML).write_text(yaml.safe_dump(request))
+    journal.create_job(job_id, "demo", {**request, "name": "demo"})
+    runner = JobRunner(cell, plugins, journal, store, components)
+    try:
+        return _run(runner, job_id, components, plugins, cell)
+    finally:
+        for component in components.values():
+            getattr(component, "deactivate", lambda: None)()
+        journal.close()
+
+
+def _run(runner: JobRunner, job_id: str, components: dict, plugins: Plugins, cell: CellConfig) -> int:
+    state = runner.journal.get(job_id).state
+    while state not in TERMINAL and state not in HOLDING:
+        missing = _missing(state, components, plugins, cell)
+        if missing:
+            print(f"{state:11} NOT IMPLEMENTED in this installation: {'; '.join(missing)}")
+            rest = WORKING[WORKING.index(state) + 1 :]
+            if rest:
+                print(f"{'':11} not reached: {', '.join(rest)}")
+            print(f"result: the job stopped at {state}; install the plugins for the stages above")
+            return 1
+        started = time.perf_counter()
+        state_before, state = state, runner.step(job_id)
+        last = runner.journal.transitions(job_id)[-1]
+        took = (time.perf_counter() - started) * 1000
+        print(f"{state_before:11} {last.outcome:8} {took:8.1f} ms  {last.detail}")
+    record = runner.journal.get(job_id)
+    if state in HOLDING:
+        why = record.reason or runner.journal.transitions(job_id)[-1].detail
+        print(f"result: {state}, held for the operator: {why}")
+        return 1
+    print(f"result: {state}" + (f" ({record.reason})" if record.reason else ""))
+    return 0 if state == State.DONE else 1

@@ -1,0 +1,375 @@
+"""The stages of a job: one call to :meth:`JobRunner.step` runs the stage of the job's
+current state and journals the transition that follows.
+
+Order of effects in a step, so that a crash at any point loses nothing:
+
+1. the stage runs and its output is saved to the job's record (atomic rename);
+2. the transition is journaled (committed);
+3. only then does the job stand in its next state.
+
+A crash between 1 and 2 re-runs the stage on restart; between 2 and 3 nothing is lost.
+EXECUTE is the exception that must never be repeated blindly: a job found in EXECUTE on
+restart is marked INTERRUPTED (:meth:`JobRunner.recover`) and waits for an operator.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import structlog
+
+from mlmd.components import NeedsOperator, StageError
+from mlmd.config import CellConfig
+from mlmd.jobfiles import JobStore, request_from_record
+from mlmd.journal import Journal, StaleTransition
+from mlmd.machine import HOLDING, TERMINAL, Outcome, State, TransitionError, operator_outcome
+from mlmd.model import JobRequest, TaskLabel, video_type_of_task
+from mlmd.plugins import Plugins
+
+log = structlog.get_logger("mlmd.runner")
+
+#: The stage keys each working state uses, in the order a job meets them.
+STAGE_KINDS: Mapping[State, tuple[str, ...]] = {
+    State.AWAIT_DEMO: ("demo_source",),
+    State.CLASSIFY: ("classifier",),
+    State.DETECT: ("scene_source", "detector"),
+    State.PROMPT: (),
+    State.PLAN: ("predictor", "planner"),
+    State.EXECUTE: ("backend",),
+}
+
+
+class MissingStage(Exception):
+    """The cell has no component for a stage (only where stages may be missing)."""
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one stage produced: its outcome, the reason or summary, and journal data."""
+
+    outcome: Outcome
+    detail: str = ""
+    data: Mapping[str, Any] | None = None
+
+
+class JobRunner:
+    """Runs the stages of jobs with the cell's components and records every transition."""
+
+    def __init__(
+        self,
+        cell: CellConfig,
+        plugins: Plugins,
+        journal: Journal,
+        store: JobStore,
+        components: Mapping[str, Any],
+        keepalive: Callable[[], None] = lambda: None,
+    ) -> None:
+        self.cell = cell
+        self.plugins = plugins
+        self.journal = journal
+        self.store = store
+        self.components = dict(components)
+        self.keepalive = keepalive
+        self._cancelled: set[str] = set()
+        self._executing: str | None = None
+        self._lock = threading.Lock()
+        #: set by the daemon on SIGTERM: an execution stopped now is interrupted, not failed
+        self.shutting_down = False
+
+    # ----------------------------------------------------------------- helpers
+
+    def request(self, job_id: str) -> JobRequest:
+        record = self.journal.get(job_id)
+        return request_from_record(job_id, self.store.input_folder(job_id), record.request, record.origin)
+
+    def component(self, kind: str) -> Any:
+        if kind not in self.components:
+            raise MissingStage(f"no {kind} component in this cell")
+        return self.components[kind]
+
+    def _notify(self, name: str, **kwargs: Any) -> None:
+        try:
+            getattr(self.plugins.hook, name)(**kwargs)
+        except Exception:  # an observer must never fail a job
+            log.exception("observer_failed", hook=name)
+
+    # ----------------------------------------------------------------- stepping
+
+    def step(self, job_id: str) -> State:
+        """Run the stage of the job's current state once; return the state it is in now."""
+        record = self.journal.get(job_id)
+        state = record.state
+        if state in TERMINAL or state in HOLDING:
+            return state
+        job = self.request(job_id)
+        with structlog.contextvars.bound_contextvars(job_id=job_id, state=str(state)):
+            if job_id in self._cancelled:
+                return self._transition(job, state, StepResult(Outcome.CANCEL, "cancelled by the operator"))
+            self._notify("before_state", job=job, state=state)
+            started = time.perf_counter()
+            try:
+                result = STAGES[state](self, job)
+            except MissingStage:
+                raise
+            except (StageError, NeedsOperator) as exc:
+                result = StepResult(Outcome.FAIL, str(exc))
+            except Exception as exc:  # a plugin bug fails the job, never the daemon
+                log.exception("stage_crashed")
+                self._notify("state_error", job=job, state=state, error=exc)
+                result = StepResult(Outcome.FAIL, f"{state} crashed: {type(exc).__name__}: {exc}")
+            if job_id in self._cancelled:  # the operator's cancel wins over the stage's result
+                result = StepResult(Outcome.CANCEL, "cancelled by the operator")
+            elapsed = time.perf_counter() - started
+            data = {"elapsed_s": round(elapsed, 4), **(result.data or {})}
+            result = replace(result, data=data)
+            log.info(
+                "stage_done", outcome=str(result.outcome), elapsed_s=data["elapsed_s"], detail=result.detail
+            )
+            return self._transition(job, state, result)
+
+    def _transition(self, job: JobRequest, state: State, result: StepResult) -> State:
+        new = self.journal.transition(job.job_id, state, result.outcome, result.detail, result.data)
+        if new in TERMINAL:
+            self._cancelled.discard(job.job_id)
+        self._notify("after_state", job=job, state=state, outcome=result.outcome, detail=result.detail)
+        return new
+
+    def run_to_rest(self, job_id: str) -> State:
+        """Step a job until it is terminal or holding for the operator."""
+        state = self.journal.get(job_id).state
+        while state not in TERMINAL and state not in HOLDING:
+            state = self.step(job_id)
+        return state
+
+    # ----------------------------------------------------------------- operator
+
+    def operator(self, job_id: str, action: str, task: int | None = None, reason: str = "") -> State:
+        """Apply an operator's confirm, override, reject or cancel to a job.
+
+        A holding job moves at once. A working job is cancelled at its next stage
+        boundary, or at once when executing (the backend is stopped).
+        """
+        record = self.journal.get(job_id)
+        state = record.state
+        if state in TERMINAL:
+            raise TransitionError(f"job {job_id} is already {state}")
+        if action == "cancel" and state not in HOLDING:
+            with self._lock:
+                self._cancelled.add(job_id)
+                if self._executing == job_id:
+                    self.component("backend").stop()
+            return state
+        outcome = operator_outcome(state, action)
+        data: dict[str, Any] = {"by": "operator"}
+        if outcome == Outcome.OVERRIDE:
+            if task is None or task not in self.plugins.task_templates():
+                known = sorted(self.plugins.task_templates())
+                raise TransitionError(
+                    f"override needs a task among the registered ones {known}, got {task!r}"
+                )
+            label = TaskLabel(task, video_type_of_task(task), {video_type_of_task(task): 1.0}, "operator")
+            self.store.save_stage(job_id, State.CLASSIFY, label)
+            data["task"] = task
+        elif outcome == Outcome.CONFIRM and state == State.CONFIRM_TASK:
+            label = self.store.load_stage(job_id, State.CLASSIFY)
+            self.store.save_stage(job_id, State.CLASSIFY, replace(label, decided_by="operator"))
+        detail = reason or f"operator: {action}"
+        try:
+            return self.journal.transition(job_id, state, outcome, detail, data)
+        except StaleTransition as exc:
+            raise TransitionError(str(exc)) from None
+
+    def recover(self) -> list[str]:
+        """After a restart: mark jobs found mid-execution INTERRUPTED; return their ids."""
+        interrupted = []
+        for record in self.journal.unfinished():
+            if record.state == State.EXECUTE:
+                self.journal.transition(
+                    record.id,
+                    State.EXECUTE,
+                    Outcome.CRASH,
+                    "the daemon stopped while this job was executing; the robot may have moved. "
+                    "Confirm to detect and plan afresh, or reject.",
+                )
+                interrupted.append(record.id)
+        return interrupted
+
+    def stop_robot(self) -> None:
+        """Bring the robot to a safe stop now (SIGTERM, shutdown)."""
+        backend = self.components.get("backend")
+        if backend is not None:
+            backend.stop()
+
+    # ----------------------------------------------------------------- the stages
+
+    def _await_demo(self, job: JobRequest) -> StepResult:
+        demo = self.component("demo_source").get_demo(job)
+        self.store.save_stage(job.job_id, State.AWAIT_DEMO, demo)
+        return StepResult(
+            Outcome.OK, f"demo {demo.video.name}: {demo.frame_count} frames at {demo.fps:g} fps"
+        )
+
+    def _classify(self, job: JobRequest) -> StepResult:
+        templates = self.plugins.task_templates()
+        if job.task_override is not None:
+            task = job.task_override
+            label = TaskLabel(task, video_type_of_task(task), {video_type_of_task(task): 1.0}, "job")
+        else:
+            demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
+            label = self.component("classifier").classify(demo, job)
+        if templates and label.task not in templates:
+            raise StageError(f"task {label.task} has no task template; registered: {sorted(templates)}")
+        self.store.save_stage(job.job_id, State.CLASSIFY, label)
+        data = {"task": label.task, "video_type": label.video_type, "confidence": round(label.confidence, 4)}
+        if label.decided_by == "classifier" and label.confidence < self.cell.jobs.min_task_confidence:
+            return StepResult(
+                Outcome.UNSURE,
+                f"task {label.task} ({label.video_type}) at {label.confidence:.0%}, below the cell's "
+                f"{self.cell.jobs.min_task_confidence:.0%}: confirm or override",
+                data,
+            )
+        return StepResult(Outcome.OK, f"task {label.task} ({label.video_type}, {label.decided_by})", data)
+
+    def _detect(self, job: JobRequest) -> StepResult:
+        capture = self.component("scene_source").capture(job)
+        scene = self.component("detector").detect(capture)
+        self.store.save_stage(job.job_id, State.DETECT, scene)
+        names = ", ".join(o.class_name for o in scene.objects) or "nothing"
+        return StepResult(
+            Outcome.OK, f"{len(scene.objects)} objects: {names}", {"objects": len(scene.objects)}
+        )
+
+    def _prompt(self, job: JobRequest) -> StepResult:
+        label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)
+        templates = self.plugins.task_templates()
+        if label.task not in templates:
+            raise MissingStage(f"no task template for task {label.task}")
+        demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
+        scene = self.store.load_stage(job.job_id, State.DETECT)
+        prompt = templates[label.task].fill(demo, scene, job)
+        self.store.save_stage(job.job_id, State.PROMPT, prompt)
+        return StepResult(Outcome.OK, prompt.text())
+
+    def _plan(self, job: JobRequest) -> StepResult:
+        from mlmd.safety import check_plan
+
+        prompt = self.store.load_stage(job.job_id, State.PROMPT)
+        scene = self.store.load_stage(job.job_id, State.DETECT)
+        demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
+        actions = self.component("predictor").predict(prompt, scene, demo)
+        plan = self.component("planner").plan(actions, scene)
+        violations = check_plan(plan, self.cell)
+        if violations:
+            raise StageError("the safety gate refused the plan: " + "; ".join(violations))
+        self.store.save_stage(job.job_id, "ACTIONS", actions)
+        self.store.save_stage(job.job_id, State.PLAN, plan)
+        detail = f"{len(plan.steps)} steps, {len(plan.items)} items, {plan.duration:.2f} s of motion"
+        data = {"steps": len(plan.steps), "duration_s": round(plan.duration, 3)}
+        if self.cell.jobs.confirm_before_execute:
+            return StepResult(Outcome.HOLD, detail + "; held for the operator's confirmation", data)
+        return StepResult(Outcome.OK, detail, data)
+
+    def _execute(self, job: JobRequest) -> StepResult:
+        from mlmd.safety import check_plan
+
+        plan = self.store.load_stage(job.job_id, State.PLAN)
+        scene = self.store.load_stage(job.job_id, State.DETECT)
+        violations = check_plan(plan, self.cell)  # again: the record could have been altered
+        if violations:
+            raise StageError("the safety gate refused the plan: " + "; ".join(violations))
+        report = self._run_backend(job.job_id, plan, scene)
+        self.store.save_stage(job.job_id, State.EXECUTE, report)
+        data: dict[str, Any] = {"items_executed": report.items_executed, "items_total": report.items_total}
+        if not report.completed and self.shutting_down and job.job_id not in self._cancelled:
+            return StepResult(
+                Outcome.CRASH,
+                f"the daemon was stopped during execution after {report.items_executed} of "
+                f"{report.items_total} items; the robot was stopped. Confirm to detect and plan afresh.",
+                data,
+            )
+        if not report.completed:
+            done = f"{report.items_executed} of {report.items_total}"
+            raise StageError(f"execution stopped after {done} items: {report.detail}")
+        goal = self._goal(job, report)
+        data["goal_reached"] = goal
+        verdict = {True: "goal reached", False: "goal NOT reached", None: "goal not observable"}[goal]
+        return StepResult(Outcome.OK, f"executed {report.items_executed} items; {verdict}", data)
+
+    def _run_backend(self, job_id: str, plan: Any, scene: Any) -> Any:
+        """Execute on a worker thread so the job loop keeps the watchdog fed while the
+        robot moves; a backend that overruns the plan's own duration by far is stopped."""
+        backend = self.component("backend")
+        outcome: dict[str, Any] = {}
+
+        def work() -> None:
+            try:
+                outcome["report"] = backend.execute(plan, scene)
+            except BaseException as exc:
+                outcome["error"] = exc
+
+        with self._lock:
+            self._executing = job_id
+            if job_id in self._cancelled:
+                self._executing = None
+                raise StageError("cancelled by the operator")
+        worker = threading.Thread(target=work, name=f"execute-{job_id}", daemon=True)
+        deadline = time.monotonic() + 3 * plan.duration + 30.0
+        try:
+            worker.start()
+            while worker.is_alive():
+                worker.join(timeout=0.5)
+                self.keepalive()
+                if time.monotonic() > deadline:
+                    backend.stop()
+                    worker.join(timeout=10)
+                    raise StageError("the backend overran its deadline and was stopped")
+        finally:
+            with self._lock:
+                self._executing = None
+        if "error" in outcome:
+            raise outcome["error"]
+        return outcome["report"]
+
+    def _goal(self, job: JobRequest, report: Any) -> bool | None:
+        if not report.final_poses:
+            return None
+        label = self.store.load_stage(job.job_id, State.CLASSIFY)
+        template = self.plugins.task_templates().get(label.task)
+        if template is None:
+            return None
+        prompt = self.store.load_stage(job.job_id, State.PROMPT)
+        scene = self.store.load_stage(job.job_id, State.DETECT)
+        return bool(template.goal_reached(prompt, scene, report))
+
+
+STAGES: Mapping[State, Callable[[JobRunner, JobRequest], StepResult]] = {
+    State.AWAIT_DEMO: JobRunner._await_demo,
+    State.CLASSIFY: JobRunner._classify,
+    State.DETECT: JobRunner._detect,
+    State.PROMPT: JobRunner._prompt,
+    State.PLAN: JobRunner._plan,
+    State.EXECUTE: JobRunner._execute,
+}
+
+
+def build_components(cell: CellConfig, plugins: Plugins, data_dir: Any, missing_ok: bool = False) -> dict:
+    """Build and configure the component of every stage the cell selects.
+
+    With ``missing_ok`` (``mlmd demo``), a stage whose component is not registered is left
+    out instead of failing, so the stages that exist can still run.
+    """
+    from mlmd.config import ConfigError
+
+    built = {}
+    for kinds in STAGE_KINDS.values():
+        for kind in kinds:
+            try:
+                built[kind] = plugins.build(cell, kind, data_dir)
+            except ConfigError:
+                if not missing_ok or getattr(cell.stages, kind).use in plugins.components(kind):
+                    raise
+    return built
