@@ -1,0 +1,136 @@
+"""The simulated cell in Drake: the IRB120 with its tool, the table, and the detected objects.
+
+Objects are rebuilt in the robot base frame from the catalogue (:mod:`mlmd.shapes`):
+
+* a dragged object is its outline extruded from the table (or whatever it stands on) up
+  to its top face, ``DetectedObject.position`` being the top face's centre and
+  ``height`` the detector's measured height (the catalogue height when it reports 0);
+  collision uses the outline's convex hull;
+* a container (base object; the detector reports height 0 for these) is an open tray:
+  a floor ``CONTAINER_FLOOR_M`` thick and four walls of the catalogue height, ``wall``
+  thick, around its footprint's bounding rectangle.
+
+The robot and the table are fixed per cell and go into the plant once; objects change
+per job and are handed to the collision checker as added shapes (:func:`object_parts`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from mlmd_plugins.drake.robot import RobotHandles, add_irb120
+from pydrake.geometry import Box, Convex, Shape
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
+from pydrake.planning import RobotDiagram, RobotDiagramBuilder
+
+from mlmd.config import CellConfig
+from mlmd.model import DetectedObject
+from mlmd.shapes import Shape as CatalogueShape
+from mlmd.shapes import shape_of
+
+#: the floor of a container tray; parts placed in a container rest on top of it.
+CONTAINER_FLOOR_M = 0.003
+TABLE_THICKNESS_M = 0.05
+
+
+@dataclass(frozen=True)
+class Part:
+    """One collision shape of a scene object, posed in the base frame."""
+
+    name: str
+    shape: Shape
+    pose: RigidTransform
+
+
+def build_robot_diagram(cell: CellConfig) -> tuple[RobotDiagram, RobotHandles]:
+    """The arm, its tool and the table in one plant (robot base = world frame)."""
+    builder = RobotDiagramBuilder(time_step=0.0)
+    plant = builder.plant()
+    handles = add_irb120(plant, builder.parser(), cell.robot.tool)
+    add_table(plant, cell)
+    plant.Finalize()
+    return builder.Build(), handles
+
+
+def add_table(plant: MultibodyPlant, cell: CellConfig) -> None:
+    """The table top as a box welded to the world, its top face at ``table.height``."""
+    t = cell.table
+    X = RigidTransform([t.centre[0], t.centre[1], t.height - TABLE_THICKNESS_M / 2])
+    box = Box(t.size[0], t.size[1], TABLE_THICKNESS_M)
+    world = plant.world_body()
+    plant.RegisterCollisionGeometry(world, X, box, "table_collision", CoulombFriction(0.6, 0.5))
+    plant.RegisterVisualGeometry(world, X, box, "table_visual", np.array([0.75, 0.7, 0.6, 1.0]))
+
+
+def object_height(obj: DetectedObject) -> float:
+    """The object's height: measured for dragged objects, the catalogue's when 0 (containers)."""
+    return obj.height if obj.height > 0 else shape_of(obj.class_name).height
+
+
+def object_bottom_z(obj: DetectedObject) -> float:
+    """The z of the surface the object stands on (its top face minus its measured height)."""
+    return obj.position[2] - obj.height
+
+
+def object_parts(obj: DetectedObject, name: str, position=None, yaw: float | None = None) -> list[Part]:
+    """The collision shapes of ``obj`` in the base frame, at its detected pose or at
+    (``position``, ``yaw``) when given (``position`` = top-face centre, as detected)."""
+    shape = shape_of(obj.class_name)
+    x, y, z_top = obj.position if position is None else position
+    yaw = obj.yaw if yaw is None else yaw
+    bottom = z_top - obj.height
+    R = RotationMatrix.MakeZRotation(yaw)
+    if shape.container:
+        return [
+            Part(f"{name}_{i}", s, RigidTransform(R, [x, y, bottom]) @ X)
+            for i, (s, X) in enumerate(container_pieces(shape))
+        ]
+    height = object_height(obj)
+    solid = extruded(shape, 0.0, height, name)
+    return [Part(name, solid, RigidTransform(R, [x, y, bottom]))]
+
+
+def extruded(shape: CatalogueShape, z0: float, z1: float, label: str) -> Convex:
+    """The outline's convex hull extruded between heights ``z0`` and ``z1`` (z0 < z1)."""
+    outline = shape.outline
+    n = len(outline)
+    points = np.zeros((3, 2 * n))
+    points[:2, :n] = outline.T
+    points[:2, n:] = outline.T
+    points[2, :n] = z0
+    points[2, n:] = z1
+    return Convex(points, label)
+
+
+def container_pieces(shape: CatalogueShape) -> list[tuple[Shape, RigidTransform]]:
+    """A tray's floor and four walls, in the container's frame (origin at its bottom centre)."""
+    lo, hi = shape.outline.min(axis=0), shape.outline.max(axis=0)
+    cx, cy = (lo + hi) / 2
+    lx, ly = hi - lo
+    w, h, f = shape.wall, shape.height, CONTAINER_FLOOR_M
+    pieces: list[tuple[Shape, RigidTransform]] = [
+        (Box(lx - 2 * w, ly - 2 * w, f), RigidTransform([cx, cy, f / 2])),
+    ]
+    for sign in (-1.0, 1.0):
+        pieces.append((Box(lx, w, h), RigidTransform([cx, cy + sign * (ly - w) / 2, h / 2])))
+        pieces.append((Box(w, ly - 2 * w, h), RigidTransform([cx + sign * (lx - w) / 2, cy, h / 2])))
+    return pieces
+
+
+def surface_below(
+    x: float, y: float, table_z: float, containers: list[tuple[CatalogueShape, float, float, float, float]]
+) -> float:
+    """The height a released part drops to at (x, y): a container's floor or the table.
+
+    ``containers`` holds (shape, x, y, yaw, bottom z) of every container in the scene.
+    """
+    for shape, cx, cy, cyaw, cz in containers:
+        c, s = math.cos(-cyaw), math.sin(-cyaw)
+        lx, ly = c * (x - cx) - s * (y - cy), s * (x - cx) + c * (y - cy)
+        inner = shape.inner_outline()
+        if inner[:, 0].min() <= lx <= inner[:, 0].max() and inner[:, 1].min() <= ly <= inner[:, 1].max():
+            return cz + CONTAINER_FLOOR_M
+    return table_z
