@@ -1,0 +1,48 @@
+# Template for a real IRB120 cell: RealSense D435 above the table, RAPID socket backend.
+# Copy to /etc/mlmd/cell.yaml and fill in your cell's calibration:
+#   mlmd calibrate intrinsics ...   writes camera.intrinsics (and its reprojection error)
+#   mlmd calibrate extrinsics ...   writes camera.pose (and its reprojection error)
+name: irb120-cell-1
+
+camera:
+  # Replace with your camera's calibration; these are a D435 colour stream at 640x640.
+  intrinsics: {width: 640, height: 640, fx: 462.0, fy: 462.0, cx: 320.0, cy: 320.0}
+  pose: {xyz: [0.40, 0.0, 0.45], rpy_deg: [180.0, 0.0, -90.0]}
+  depth_unit_m: 0.001
+
+table:
+  height: 0.0
+  centre: [0.40, 0.0]
+  size: [0.60, 0.80]
+
+# The tool centre point must stay inside this box; set it to your fence and fixtures.
+workspace:
+  x: [0.15, 0.62]
+  y: [-0.35, 0.35]
+  z: [0.0, 0.60]
+
+robot:
+  model: irb120
+  speed_scale: 0.25          # start slow on a new cell
+  home_deg: [0, 0, 0, 0, 90, 0]
+  tool: {kind: suction, tcp_offset: [0.0, 0.0, 0.10]}
+
+stages:
+  demo_source: {use: realsense, settings: {record_s: 10, fps: 30}}
+  scene_source: {use: realsense}
+  classifier: {use: vcm}
+  detector: {use: learned}
+  predictor: {use: grounded}
+  planner: {use: drake}
+  backend:
+    use: rapid
+    settings: {host: 192.168.125.1, port: 11000, heartbeat_s: 0.5}
+
+jobs:
+  confirm_before_execute: true   # an operator confirms every plan before the robot moves
+  min_task_confidence: 0.8
+  inbox_settle_s: 2.0
+
+daemon:
+  inbox: inbox
+  control_socket: control.sock

@@ -1,0 +1,26 @@
+"""Shared fixtures: the test cell plugin installed through a real entry point."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tests.support import CELLFAKES, install_entry_point
+
+
+@pytest.fixture(scope="session")
+def testcell_site(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """Paths to put on sys.path / PYTHONPATH so the test cell plugin is installed."""
+    site = install_entry_point(
+        tmp_path_factory.mktemp("site"), "mlmd-testcell", {"testcell": "mlmd_testcell"}
+    )
+    return [site, CELLFAKES]
+
+
+@pytest.fixture
+def with_testcell(testcell_site: list[Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    for path in reversed(testcell_site):
+        monkeypatch.syspath_prepend(str(path))
+    for var in ("MLMD_TEST_SLEEP", "MLMD_TEST_FAIL", "MLMD_TEST_CONFIDENCE"):
+        monkeypatch.delenv(var, raising=False)
