@@ -1,0 +1,198 @@
+"""The job runner in-process, with the test cell's components: every path a job can take."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mlmd.config import load_cell_config
+from mlmd.jobfiles import JobStore
+from mlmd.journal import Journal
+from mlmd.machine import Outcome, State, TransitionError
+from mlmd.plugins import Plugins
+from mlmd.runner import JobRunner, build_components
+from tests.support import write_job, write_test_config
+
+
+def make_runner(tmp_path: Path, **jobs: object) -> JobRunner:
+    cell = load_cell_config(write_test_config(tmp_path / "cell.yaml", **jobs))
+    plugins = Plugins()
+    components = build_components(cell, plugins, tmp_path / "data")
+    return JobRunner(cell, plugins, Journal(tmp_path / "journal.db"), JobStore(tmp_path / "jobs"), components)
+
+
+def new_job(runner: JobRunner, job_id: str = "j1", task: int = 2, request: dict | None = None) -> str:
+    write_job(runner.store.input_folder(job_id), task=task)
+    runner.journal.create_job(job_id, "test", request or {})
+    return job_id
+
+
+def path_of(runner: JobRunner, job_id: str) -> list[tuple[str, str]]:
+    return [(str(t.from_state), t.outcome) for t in runner.journal.transitions(job_id)[1:]]
+
+
+def test_a_job_runs_every_stage_to_done(with_testcell: None, tmp_path: Path) -> None:
+    runner = make_runner(tmp_path)
+    job = new_job(runner, task=2)
+    assert runner.run_to_rest(job) == State.DONE
+    assert path_of(runner, job) == [
+        (s, "ok") for s in ("AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN", "EXECUTE")
+    ]
+    last = runner.journal.transitions(job)[-1]
+    assert last.data["goal_reached"] is True
+    assert runner.store.load_stage(job, State.CLASSIFY).task == 2
+    assert runner.store.load_stage(job, State.EXECUTE).completed
+
+
+def test_observer_hooks_see_every_state(with_testcell: None, tmp_path: Path) -> None:
+    from mlmd import hookimpl
+
+    seen = []
+
+    class Observer:
+        @hookimpl
+        def before_state(self, job, state):  # noqa: ANN001, ANN202
+            seen.append(("before", str(state)))
+
+        @hookimpl
+        def after_state(self, job, state, outcome, detail):  # noqa: ANN001, ANN202
+            seen.append(("after", str(state)))
+            raise RuntimeError("observers must not break jobs")
+
+    runner = make_runner(tmp_path)
+    runner.plugins.manager.register(Observer())
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.DONE
+    assert seen[:2] == [("before", "AWAIT_DEMO"), ("after", "AWAIT_DEMO")]
+    assert len(seen) == 12
+
+
+def test_an_unsure_label_waits_for_the_operator(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.4")
+    runner = make_runner(tmp_path, min_task_confidence=0.6)
+    job = new_job(runner, task=4)
+    assert runner.run_to_rest(job) == State.CONFIRM_TASK
+    assert "40%" in runner.journal.transitions(job)[-1].detail
+    with pytest.raises(TransitionError):
+        runner.operator(job, "override", task=99)
+    assert runner.operator(job, "override", task=5) == State.DETECT
+    assert runner.store.load_stage(job, State.CLASSIFY).task == 5
+    assert runner.store.load_stage(job, State.CLASSIFY).decided_by == "operator"
+    assert runner.run_to_rest(job) == State.DONE
+
+
+def test_confirm_keeps_the_label_and_reject_aborts(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.4")
+    runner = make_runner(tmp_path)
+    a, b = new_job(runner, "a", task=4), new_job(runner, "b", task=4)
+    runner.run_to_rest(a), runner.run_to_rest(b)
+    assert runner.operator(a, "confirm") == State.DETECT
+    assert runner.store.load_stage(a, State.CLASSIFY).task == 4
+    assert runner.operator(b, "reject") == State.ABORTED
+
+
+def test_cell_can_hold_every_plan_for_confirmation(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    log = tmp_path / "executions.log"
+    monkeypatch.setenv("MLMD_TEST_LOG", str(log))
+    runner = make_runner(tmp_path, confirm_before_execute=True)
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.CONFIRM_PLAN
+    assert not log.exists()  # nothing reached the robot before the confirmation
+    assert runner.operator(job, "confirm") == State.EXECUTE
+    assert runner.run_to_rest(job) == State.DONE
+    assert log.read_text().count("execute") == 1
+
+
+def test_task_override_skips_the_classifier(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MLMD_TEST_FAIL", "CLASSIFY")
+    runner = make_runner(tmp_path)
+    job = new_job(runner, request={"task": 6})
+    assert runner.run_to_rest(job) == State.DONE
+    label = runner.store.load_stage(job, State.CLASSIFY)
+    assert (label.task, label.decided_by) == (6, "job")
+
+
+@pytest.mark.parametrize("stage", ["AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN"])
+def test_a_failing_stage_fails_the_job_with_its_reason(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, stage: str
+) -> None:
+    monkeypatch.setenv("MLMD_TEST_FAIL", stage)
+    runner = make_runner(tmp_path)
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.FAILED
+    record = runner.journal.get(job)
+    assert record.reason == f"test cell: {stage} told to fail"
+    assert runner.journal.transitions(job)[-1].from_state == State(stage)
+
+
+def test_a_crashing_plugin_fails_the_job_not_the_runner(with_testcell: None, tmp_path: Path) -> None:
+    runner = make_runner(tmp_path)
+
+    def explode(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise ZeroDivisionError("plugin bug")
+
+    runner.components["detector"].detect = explode
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.FAILED
+    assert "DETECT crashed: ZeroDivisionError: plugin bug" in runner.journal.get(job).reason
+    other = new_job(runner, "j2")
+    del runner.components["detector"].detect  # the class's own method again
+        runner.components["detector"]
+    )
+    assert runner.run_to_rest(other) == State.DONE
+
+
+def test_an_unsafe_plan_never_reaches_the_backend(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import dataclasses
+
+    log = tmp_path / "executions.log"
+    monkeypatch.setenv("MLMD_TEST_LOG", str(log))
+    runner = make_runner(tmp_path)
+    planner = runner.components["planner"]
+    honest = planner.plan
+
+    def unchecked(actions, scene):  # noqa: ANN001, ANN202
+        return dataclasses.replace(honest(actions, scene), checks={})
+
+    planner.plan = unchecked
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.FAILED
+    assert "collision" in runner.journal.get(job).reason
+    assert not log.exists()
+
+
+def test_cancel_between_stages_and_while_held(with_testcell: None, tmp_path: Path) -> None:
+    runner = make_runner(tmp_path, confirm_before_execute=True)
+    a, b = new_job(runner, "a"), new_job(runner, "b")
+    runner.step(a)
+    assert runner.operator(a, "cancel") == State.CLASSIFY  # takes effect at the next boundary
+    assert runner.step(a) == State.ABORTED
+    assert runner.journal.transitions(a)[-1].outcome == Outcome.CANCEL
+    assert runner.run_to_rest(b) == State.CONFIRM_PLAN
+    assert runner.operator(b, "cancel") == State.ABORTED
+    with pytest.raises(TransitionError, match="already ABORTED"):
+        runner.operator(b, "confirm")
+
+
+def test_recover_marks_executing_jobs_interrupted(with_testcell: None, tmp_path: Path) -> None:
+    runner = make_runner(tmp_path)
+    job = new_job(runner)
+    for _ in range(5):
+        runner.step(job)
+    assert runner.journal.get(job).state == State.EXECUTE
+    assert runner.recover() == [job]
+    assert runner.journal.get(job).state == State.INTERRUPTED
+    assert runner.step(job) == State.INTERRUPTED  # held: nothing runs without the operator
+    assert runner.operator(job, "confirm") == State.DETECT
+    assert runner.run_to_rest(job) == State.DONE
