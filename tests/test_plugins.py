@@ -11,7 +11,7 @@ from mlmd.plugins import REGISTRATION_HOOKS, PluginError, Plugins
 from tests.support import REPO, write_test_config
 
 
-def _module(name: str = "a_plugin", **functions) -> types.ModuleType:  # noqa: ANN003
+def _module(name: str = "a_plugin", **functions) -> types.ModuleType:
     module = types.ModuleType(name)
     for name, fn in functions.items():
         setattr(module, name, hookimpl(fn))
@@ -25,7 +25,7 @@ def test_builtin_plugins_come_through_the_entry_point_group() -> None:
 
 
 def test_a_misspelt_hook_fails_at_start_up() -> None:
-    def register_detector(register):  # noqa: ANN001, ANN202 - singular: not a hook
+    def register_detector(register):
         register("x", lambda ctx: None)
 
     with pytest.raises(PluginError, match="register_detector"):
@@ -48,7 +48,7 @@ def test_every_hook_spec_is_documented() -> None:
 
 
 def test_two_components_with_one_name_are_refused() -> None:
-    def register_detectors(register):  # noqa: ANN001, ANN202
+    def register_detectors(register):
         register("same", lambda ctx: None)
 
     a = _module("one", register_detectors=register_detectors)
@@ -70,7 +70,7 @@ def test_unknown_component_name_lists_those_available(with_testcell: None, tmp_p
 
 
 def test_a_component_not_implementing_its_protocol_is_refused(tmp_path: Path) -> None:
-    def register_detectors(register):  # noqa: ANN001, ANN202
+    def register_detectors(register):
         register("lazy", lambda ctx: object())
 
     plugins = Plugins([_module(register_detectors=register_detectors)], entry_points=True)

@@ -52,11 +52,11 @@ def test_observer_hooks_see_every_state(with_testcell: None, tmp_path: Path) -> 
 
     class Observer:
         @hookimpl
-        def before_state(self, job, state):  # noqa: ANN001, ANN202
+        def before_state(self, job, state):
             seen.append(("before", str(state)))
 
         @hookimpl
-        def after_state(self, job, state, outcome, detail):  # noqa: ANN001, ANN202
+        def after_state(self, job, state, outcome, detail):
             seen.append(("after", str(state)))
             raise RuntimeError("observers must not break jobs")
 
@@ -137,7 +137,7 @@ def test_a_failing_stage_fails_the_job_with_its_reason(
 def test_a_crashing_plugin_fails_the_job_not_the_runner(with_testcell: None, tmp_path: Path) -> None:
     runner = make_runner(tmp_path)
 
-    def explode(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+    def explode(*args, **kwargs):
         raise ZeroDivisionError("plugin bug")
 
     runner.components["detector"].detect = explode
@@ -146,8 +146,6 @@ def test_a_crashing_plugin_fails_the_job_not_the_runner(with_testcell: None, tmp
     assert "DETECT crashed: ZeroDivisionError: plugin bug" in runner.journal.get(job).reason
     other = new_job(runner, "j2")
     del runner.components["detector"].detect  # the class's own method again
-        runner.components["detector"]
-    )
     assert runner.run_to_rest(other) == State.DONE
 
 
@@ -162,7 +160,7 @@ def test_an_unsafe_plan_never_reaches_the_backend(
     planner = runner.components["planner"]
     honest = planner.plan
 
-    def unchecked(actions, scene):  # noqa: ANN001, ANN202
+    def unchecked(actions, scene):
         return dataclasses.replace(honest(actions, scene), checks={})
 
     planner.plan = unchecked
