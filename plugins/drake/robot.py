@@ -38,7 +38,7 @@ class RobotHandles:
     """What the rest of the plugin needs from the plant: the arm, its tool and TCP."""
 
     instance: ModelInstanceIndex
-    flange: RigidBody  # link_6, which carries the tool and whatever the tool holds
+    flange: RigidBody  # the tool0 body (welded to link_6): carries the tool and what it holds
     tool0: Frame
     tcp: Frame
     tcp_offset: np.ndarray  # the TCP in tool0, metres
@@ -48,25 +48,25 @@ def add_irb120(plant: MultibodyPlant, parser, tool: ToolConfig) -> RobotHandles:
     """Add the arm welded at the world origin and the cell's tool on its flange."""
     (instance,) = parser.AddModels(str(MODEL_PATH))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", instance))
-    flange = plant.GetBodyByName("link_6", instance)
-    tool0 = plant.GetFrameByName("tool0", instance)
+    # The URDF's tool0 is a massless link welded to link_6, so in Drake it is a body of
+    # its own, with tool0 as its body frame: the tool and held parts go on it.
+    flange = plant.GetBodyByName("tool0", instance)
+    tool0 = flange.body_frame()
     offset = np.asarray(tool.tcp_offset, dtype=float)
     tcp = plant.AddFrame(FixedOffsetFrame("tcp", tool0, RigidTransform(offset)))
-    _add_tool_geometry(plant, flange, tool0, tool, offset)
+    _add_tool_geometry(plant, flange, tool, offset)
     return RobotHandles(instance, flange, tool0, tcp, offset)
 
 
 def _add_tool_geometry(
-    plant: MultibodyPlant, flange: RigidBody, tool0: Frame, tool: ToolConfig, offset: np.ndarray
+    plant: MultibodyPlant, flange: RigidBody, tool: ToolConfig, offset: np.ndarray
 ) -> None:
     length = float(np.linalg.norm(offset)) - TOOL_TIP_GAP_M
     if length <= 0:
         return  # a TCP on the flange: no tool body beyond it
     # The shaft runs along the tool0 -> TCP line; build it along z and turn it there.
     axis = offset / np.linalg.norm(offset)
-    X_FT0 = tool0.GetFixedPoseInBodyFrame()
-    X_T0G = RigidTransform(_rotation_z_to(axis), axis * length / 2)
-    X_FG = X_FT0 @ X_T0G
+    X_FG = RigidTransform(_rotation_z_to(axis), axis * length / 2)
     if tool.kind == "suction":
         shape = Cylinder(SUCTION_SHAFT_RADIUS_M, length)
     else:
