@@ -16,7 +16,7 @@ CELLFAKES = TESTS / "cellfakes"
 def install_entry_point(site: Path, dist: str, entry_points: dict[str, str]) -> Path:
     """Make ``site`` hold a minimal installed distribution declaring ``mlmd`` entry points,
     as pip would leave it: importlib.metadata then finds it on sys.path."""
-    info = site / f"{dist}-0.0.1.dist-info"
+    info = site / f"{dist.replace('-', '_')}-0.0.1.dist-info"  # the wheel spec: no "-" in the name
     info.mkdir(parents=True, exist_ok=True)
     (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.0.1\n")
     lines = "\n".join(f"{name} = {module}" for name, module in entry_points.items())

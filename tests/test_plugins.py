@@ -94,5 +94,5 @@ def test_a_plugin_that_fails_to_import_is_named(tmp_path: Path, monkeypatch: pyt
 
     install_entry_point(tmp_path, "broken", {"broken": "no_such_module_here"})
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.raises(PluginError, match="'broken'.*failed to import"):
+    with pytest.raises(PluginError, match=r"'broken'.*failed to import"):
         Plugins()
