@@ -81,7 +81,7 @@ def object_parts(obj: DetectedObject, name: str, position=None, yaw: float | Non
     shape = shape_of(obj.class_name)
     x, y, z_top = obj.position if position is None else position
     yaw = obj.yaw if yaw is None else yaw
-    bottom = z_top - obj.height
+    bottom = z_top - (obj.height if shape.container else object_height(obj))
     R = RotationMatrix.MakeZRotation(yaw)
     if shape.container:
         return [

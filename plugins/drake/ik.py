@@ -1,0 +1,95 @@
+"""Inverse kinematics of the TCP with the tool pointing down, after Drake's InverseKinematics.
+
+Each solve is a small nonlinear program (SNOPT): the TCP position within a millimetre
+box, the tool's z axis along base -z (yaw free, or a given yaw), the cell's joint
+limits, and a cost on the distance to the seed so the arm moves as little as it can.
+The first try starts from the seed; restarts start from random configurations.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+from mlmd_plugins.drake.robot import RobotHandles
+from pydrake.math import RotationMatrix
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.solvers import SnoptSolver
+
+POSITION_TOLERANCE_M = 1e-4
+ANGLE_TOLERANCE_RAD = 1e-3
+#: the seed's pull per joint: the wrist's last axis turns freely, so it weighs least.
+SEED_WEIGHTS = np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.1])
+
+
+def tool_down(yaw: float) -> RotationMatrix:
+    """The TCP orientation pointing at the table: z along base -z, x at ``yaw``."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return RotationMatrix(np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]))
+
+
+class TcpIk:
+    """Seeded IK with random restarts for a tool-down TCP target."""
+
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        handles: RobotHandles,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        restarts: int,
+        rng: np.random.Generator,
+    ) -> None:
+        self.plant, self.handles = plant, handles
+        self.lower, self.upper = lower, upper
+        self.restarts, self.rng = restarts, rng
+        self.solver = SnoptSolver()
+        self.solves = 0  # for the benchmark: how many programs were solved
+        self.solve_time_s = 0.0
+
+    def solve(
+        self,
+        position: np.ndarray,
+        yaw: float | None,
+        seed: np.ndarray,
+        accept: Callable[[np.ndarray], bool] = lambda q: True,
+    ) -> np.ndarray | None:
+        """A configuration putting the TCP at ``position`` pointing down (at ``yaw`` if
+        given), near ``seed``, within limits, for which ``accept`` holds; None if none found."""
+        seeds = [np.clip(seed, self.lower, self.upper)]
+        seeds += [self.rng.uniform(self.lower, self.upper) for _ in range(self.restarts)]
+        for start in seeds:
+            t0 = time.perf_counter()
+            q = self._solve_once(np.asarray(position, float), yaw, start, seeds[0])
+            self.solves += 1
+            self.solve_time_s += time.perf_counter() - t0
+            if q is not None and accept(q):
+                return q
+        return None
+
+    def _solve_once(
+        self, position: np.ndarray, yaw: float | None, start: np.ndarray, seed: np.ndarray
+    ) -> np.ndarray | None:
+        plant, tcp, world = self.plant, self.handles.tcp, self.plant.world_frame()
+        ik = InverseKinematics(plant, with_joint_limits=False)
+        q = ik.q()
+        prog = ik.get_mutable_prog()
+        prog.AddBoundingBoxConstraint(self.lower, self.upper, q)
+        ik.AddPositionConstraint(
+            tcp, np.zeros(3), world, position - POSITION_TOLERANCE_M, position + POSITION_TOLERANCE_M
+        )
+        if yaw is None:
+            ik.AddAngleBetweenVectorsConstraint(
+                tcp, np.array([0.0, 0.0, 1.0]), world, np.array([0.0, 0.0, -1.0]), 0.0, ANGLE_TOLERANCE_RAD
+            )
+        else:
+            ik.AddOrientationConstraint(world, tool_down(yaw), tcp, RotationMatrix(), ANGLE_TOLERANCE_RAD)
+        prog.AddQuadraticErrorCost(np.diag(SEED_WEIGHTS), seed, q)
+        prog.SetInitialGuess(q, start)
+        result = self.solver.Solve(prog)
+        if not result.is_success():
+            return None
+        return np.clip(result.GetSolution(q), self.lower, self.upper)

@@ -1,0 +1,386 @@
+"""The "drake" motion planner: pick-and-place steps -> checked, timed IRB120 motion.
+
+Every step becomes seven items::
+
+    approach (above the pick) -> grasp (descend) -> close -> lift -> transfer (above
+    the place) -> place (descend) -> open -> retreat
+
+Only the yaw of a step's pick and place poses is read: the tool always points down,
+its yaw at the pick is whatever the arm reaches best (suction does not care), and the
+part turns by the yaw difference between the place and the pick poses. While carried,
+the part is attached to the tool as collision geometry (its bottom raised by
+``CARRY_MARGIN_M``, so setting it down on a floor is not a collision).
+
+Collision checking is Drake's SceneGraphCollisionChecker over the arm, tool and table,
+with the scene's objects added per job; the object being picked is left out of the
+world for the descent to it, and the object just placed for the retreat from it.
+Paths: straight joint-space edges when collision-free and inside the workspace, else
+RRT-Connect with shortcuts (:mod:`mlmd_plugins.drake.paths`). Timing: Toppra per
+straight segment (:mod:`mlmd_plugins.drake.timing`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from mlmd_plugins.drake.cell import build_robot_diagram, extruded, object_height, object_parts, surface_below
+from mlmd_plugins.drake.ik import TcpIk
+from mlmd_plugins.drake.paths import connect
+from mlmd_plugins.drake.robot import home, joint_limits, speed_limits
+from mlmd_plugins.drake.timing import time_polyline
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.planning import RobotCollisionType, SceneGraphCollisionChecker
+
+from mlmd.components import Component, ComponentContext, StageError
+from mlmd.config import CellConfig, ConfigError
+from mlmd.model import ActionSequence, DetectedScene, GripperCommand, JointTrajectory, Move, PickPlace, Plan
+from mlmd.shapes import shape_of
+
+#: the carried part's collision bottom sits this far above its real bottom.
+CARRY_MARGIN_M = 0.008
+#: a straight descent may stray this far from the vertical line before it is split.
+DESCENT_TOLERANCE_M = 0.002
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """The planner's settings (``stages.planner.settings`` in the cell config)."""
+
+    approach_height_m: float = 0.08
+    padding_m: float = 0.004
+    edge_step_rad: float = 0.04
+    accel_factor: float = 2.0  # axis acceleration = factor x axis speed, per second
+    sample_dt_s: float = 0.02
+    ik_restarts: int = 6
+    rrt_iterations: int = 1500
+    clearance_influence_m: float = 0.05
+    seed: int = 0
+
+    @staticmethod
+    def from_settings(settings, cell: CellConfig) -> PlannerOptions:
+        values = {}
+        fields = PlannerOptions.__dataclass_fields__
+        for key, value in settings.items():
+            where = f"stages.planner.settings.{key}"
+            if key not in fields:
+                raise ConfigError(cell.source, where, f"unknown setting; expected one of {sorted(fields)}")
+            kind = int if key in ("ik_restarts", "rrt_iterations", "seed") else float
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or (kind is int and value != int(value))
+            ):
+                raise ConfigError(
+                    cell.source,
+                    where,
+                    f"expected {'an integer' if kind is int else 'a number'}, got {value!r}",
+                )
+            positive = key in ("edge_step_rad", "sample_dt_s", "accel_factor")
+            if (positive and value <= 0) or (key != "seed" and value < 0):
+                bound = "> 0" if positive else ">= 0"
+                raise ConfigError(cell.source, where, f"expected a number {bound}, got {value!r}")
+            values[key] = kind(value)
+        return PlannerOptions(**values)
+
+
+class DrakePlanner(Component):
+    """Implements :class:`mlmd.components.MotionPlanner` with Drake."""
+
+    name = "drake"
+
+    def __init__(self, context: ComponentContext) -> None:
+        self.cell = context.cell
+        self.options = PlannerOptions.from_settings(context.settings, context.cell)
+        self.checker: SceneGraphCollisionChecker | None = None
+
+    def configure(self) -> None:
+        """Build the arm + tool + table plant and its collision checker once."""
+        o, robot = self.options, self.cell.robot
+        diagram, self.handles = build_robot_diagram(self.cell)
+        self.checker = SceneGraphCollisionChecker(
+            model=diagram,
+            robot_model_instances=[self.handles.instance],
+            edge_step_size=o.edge_step_rad,
+            env_collision_padding=o.padding_m,
+            self_collision_padding=0.0,
+        )
+        self.plant = self.checker.plant()
+        self.context = self.plant.CreateDefaultContext()
+        self.lower, self.upper = joint_limits(robot)
+        self.vmax = speed_limits(robot)
+        self.amax = self.vmax * o.accel_factor
+        self.rng = np.random.default_rng(o.seed)
+        self.ik = TcpIk(self.plant, self.handles, self.lower, self.upper, o.ik_restarts, self.rng)
+        self.q_home = home(robot)
+
+    # ----------------------------------------------------------------- kinematics
+
+    def tcp_pose(self, q: np.ndarray) -> RigidTransform:
+        self.plant.SetPositions(self.context, q)
+        return self.plant.CalcRelativeTransform(self.context, self.plant.world_frame(), self.handles.tcp)
+
+    def flange_pose(self, q: np.ndarray) -> RigidTransform:
+        self.plant.SetPositions(self.context, q)
+        return self.plant.EvalBodyPoseInWorld(self.context, self.handles.flange)
+
+    def tcp_positions(self, positions: np.ndarray) -> np.ndarray:
+        return np.array([self.tcp_pose(q).translation() for q in positions])
+
+    # ----------------------------------------------------------------- planning
+
+    def plan(self, actions: ActionSequence, scene: DetectedScene) -> Plan:
+        """Plan every step of ``actions`` in ``scene``; ``StageError`` names a step that fails."""
+        if self.checker is None:
+            self.configure()
+        return _Job(self, scene).run(actions)
+
+
+def _wrap(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+def _yaw(R: RotationMatrix) -> float:
+    m = R.matrix()
+    return math.atan2(m[1, 0], m[0, 0])
+
+
+class _Job:
+    """The state of one plan: where each object is now, what the tool holds, the items."""
+
+    def __init__(self, planner: DrakePlanner, scene: DetectedScene) -> None:
+        self.p = planner
+        self.scene = scene
+        self.cell = planner.cell
+        # current (top-face centre, yaw) of every object; updated as steps move them
+        self.where = {i: (np.array(o.position, float), o.yaw) for i, o in enumerate(scene.objects)}
+        self.items: list = []
+        self.min_clearance = math.inf
+        self.timings: dict[str, float] = {"ik_s": 0.0, "paths_s": 0.0, "timing_s": 0.0, "checks_s": 0.0}
+        checker = planner.checker
+        checker.RemoveAllAddedCollisionShapes()
+        for i in self.where:
+            self._add_object(i)
+
+    # world bookkeeping
+    def _group(self, i: int) -> str:
+        return f"object_{i}"
+
+    def _add_object(self, i: int) -> None:
+        obj = self.scene.objects[i]
+        position, yaw = self.where[i]
+        world = self.p.plant.world_body()
+        for part in object_parts(obj, f"object_{i}", position, yaw):
+            self.p.checker.AddCollisionShapeToBody(self._group(i), world, part.shape, part.pose)
+
+    def _remove_object(self, i: int) -> None:
+        self.p.checker.RemoveAllAddedCollisionShapes(self._group(i))
+
+    def _attach(self, i: int, q_grasp: np.ndarray) -> RigidTransform:
+        """Attach object i to the flange as it lies now; returns X_TO (TCP -> object top)."""
+        obj = self.scene.objects[i]
+        position, yaw = self.where[i]
+        X_WO = RigidTransform(RotationMatrix.MakeZRotation(yaw), position)
+        X_FO = self.p.flange_pose(q_grasp).inverse() @ X_WO
+        solid = extruded(shape_of(obj.class_name), CARRY_MARGIN_M - object_height(obj), 0.0, f"carried_{i}")
+        self.p.checker.AddCollisionShapeToBody("carried", self.p.handles.flange, solid, X_FO)
+        return self.p.tcp_pose(q_grasp).inverse() @ X_WO
+
+    def _detach_at(self, i: int, q_place: np.ndarray, X_TO: RigidTransform) -> None:
+        self.p.checker.RemoveAllAddedCollisionShapes("carried")
+        X_WO = self.p.tcp_pose(q_place) @ X_TO
+        x, y, _ = X_WO.translation()
+        containers = [
+            (shape_of(o.class_name), *self.where[k][0][:2], self.where[k][1], self.where[k][0][2] - o.height)
+            for k, o in enumerate(self.scene.objects)
+            if shape_of(o.class_name).container and k != i
+        ]
+        z = surface_below(x, y, self.cell.table.height, containers) + object_height(self.scene.objects[i])
+        self.where[i] = (np.array([x, y, z]), _yaw(X_WO.rotation()))
+
+    # steps
+    def run(self, actions: ActionSequence) -> Plan:
+        q = self.p.q_home.copy()
+        if not self.p.checker.CheckConfigCollisionFree(q):
+            raise StageError("the start configuration (robot.home_deg) is in collision with the scene")
+        for index, step in enumerate(actions.steps):
+            q = self._step(index, step, q)
+        checks = {
+            "collision_free": True,
+            "min_clearance_m": float(self.min_clearance),
+            "joint_limits": True,
+            "speed_limits": True,
+            "acceleration_limits": True,
+            "workspace": True,
+            "padding_m": self.p.options.padding_m,
+            "edge_step_rad": self.p.options.edge_step_rad,
+            "clearance_influence_m": self.p.options.clearance_influence_m,
+            "timings_s": dict(self.timings),
+        }
+        return Plan(steps=tuple(actions.steps), items=tuple(self.items), planner="drake", checks=checks)
+
+    def _fail(self, index: int, phase: str, step: PickPlace, reason: str) -> StageError:
+        return StageError(f"step {index} ({phase}, {step.object_class}): {reason}")
+
+    def _step(self, index: int, step: PickPlace, q: np.ndarray) -> np.ndarray:
+        objects = self.scene.objects
+        if not 0 <= step.object_index < len(objects):
+            raise self._fail(
+                index,
+                "approach",
+                step,
+                f"object_index {step.object_index} is not in the scene ({len(objects)} objects)",
+            )
+        i = step.object_index
+        obj = objects[i]
+        if obj.class_name != step.object_class:
+            raise self._fail(
+                index, "approach", step, f"object {i} is a {obj.class_name}, not a {step.object_class}"
+            )
+        if shape_of(obj.class_name).container:
+            raise self._fail(index, "approach", step, "containers are not picked")
+        up = np.array([0.0, 0.0, self.p.options.approach_height_m])
+        pick = np.array(step.pick.position, float)
+        place = np.array(step.place.position, float)
+        turn = _wrap(step.place.yaw() - step.pick.yaw())
+        free = self.p.checker.CheckConfigCollisionFree
+
+        q_above_pick = self._ik(index, "approach", step, pick + up, None, q, free)
+        yaw = _yaw(self.p.tcp_pose(q_above_pick).rotation())
+        self._move(index, "approach", step, self._free_path(index, "approach", step, q, q_above_pick))
+
+        self._remove_object(i)  # the cup touches it: not an obstacle for the descent
+        q_grasp = self._ik(index, "grasp", step, pick, yaw, q_above_pick, free)
+        self._move(
+            index,
+            "grasp",
+            step,
+            self._descent(index, "grasp", step, q_above_pick, q_grasp, pick + up, pick, yaw),
+        )
+        self.items.append(GripperCommand(index, closed=True))
+
+        X_TO = self._attach(i, q_grasp)
+        self._move(
+            index,
+            "lift",
+            step,
+            self._descent(index, "lift", step, q_grasp, q_above_pick, pick, pick + up, yaw),
+        )
+        place_yaw = yaw + turn
+        q_above_place = self._ik(index, "transfer", step, place + up, place_yaw, q_above_pick, free)
+        self._move(
+            index, "transfer", step, self._free_path(index, "transfer", step, q_above_pick, q_above_place)
+        )
+        q_place = self._ik(index, "place", step, place, place_yaw, q_above_place, free)
+        self._move(
+            index,
+            "place",
+            step,
+            self._descent(index, "place", step, q_above_place, q_place, place + up, place, place_yaw),
+        )
+        self.items.append(GripperCommand(index, closed=False))
+
+        self._detach_at(i, q_place, X_TO)
+        self._move(
+            index,
+            "retreat",
+            step,
+            self._descent(index, "retreat", step, q_place, q_above_place, place, place + up, place_yaw),
+        )
+        self._add_object(i)  # now an obstacle where it was put down
+        return q_above_place
+
+    def _ik(self, index, phase, step, position, yaw, seed, accept) -> np.ndarray:
+        """IK for a phase's target, failing the job with the step's name when impossible."""
+        t0 = time.perf_counter()
+        found = []
+
+        def ok(q):
+            found.append(q)
+            return accept(q)
+
+        q = self.p.ik.solve(position, yaw, seed, ok)
+        self.timings["ik_s"] += time.perf_counter() - t0
+        if q is None:
+            where = "({:.3f}, {:.3f}, {:.3f}) m".format(*position)
+            if found:
+                raise self._fail(index, phase, step, f"every IK solution for the TCP at {where} collides")
+            raise self._fail(
+                index,
+                phase,
+                step,
+                f"the TCP at {where} pointing down is out of reach within the joint limits",
+            )
+        return q
+
+    def _valid_edge(self, qa, qb) -> bool:
+        if not self.p.checker.CheckEdgeCollisionFree(qa, qb):
+            return False
+        ws = self.cell.workspace
+        n = max(2, int(np.ceil(np.max(np.abs(qb - qa)) / 0.1)) + 1)
+        return all(
+            ws.contains(self.p.tcp_pose(qa + s * (qb - qa)).translation(), 1e-3) for s in np.linspace(0, 1, n)
+        )
+
+    def _free_path(self, index, phase, step, qa, qb) -> list[np.ndarray]:
+        t0 = time.perf_counter()
+        o = self.p.options
+        path = connect(qa, qb, self._valid_edge, self.p.lower, self.p.upper, self.p.rng, o.rrt_iterations)
+        self.timings["paths_s"] += time.perf_counter() - t0
+        if path is None:
+            raise self._fail(
+                index,
+                phase,
+                step,
+                f"no collision-free path inside the workspace (RRT-Connect, {o.rrt_iterations} iterations)",
+            )
+        return path
+
+    def _descent(self, index, phase, step, qa, qb, pa, pb, yaw, depth: int = 0) -> list[np.ndarray]:
+        """A near-Cartesian straight line: joint-space edges split at IK midpoints until
+        the TCP strays less than DESCENT_TOLERANCE_M from the segment pa -> pb."""
+        t0 = time.perf_counter()
+        mid_q = (qa + qb) / 2
+        mid_p = (pa + pb) / 2
+        stray = np.linalg.norm(self.p.tcp_pose(mid_q).translation() - mid_p)
+        self.timings["paths_s"] += time.perf_counter() - t0
+        if stray > DESCENT_TOLERANCE_M and depth < 3:
+            q_mid = self._ik(index, phase, step, mid_p, yaw, mid_q, lambda q: True)
+            left = self._descent(index, phase, step, qa, q_mid, pa, mid_p, yaw, depth + 1)
+            right = self._descent(index, phase, step, q_mid, qb, mid_p, pb, yaw, depth + 1)
+            return left[:-1] + right
+        if not self.p.checker.CheckEdgeCollisionFree(qa, qb):
+            raise self._fail(index, phase, step, "the straight move collides with the scene")
+        return [qa, qb]
+
+    def _clearance(self, q: np.ndarray) -> float:
+        """The smallest true gap between the robot (with what it holds) and anything else,
+        up to the influence distance. Drake reports environment gaps less the padding."""
+        o = self.p.options
+        c = self.p.checker.CalcRobotClearance(q, o.clearance_influence_m)
+        d = c.distances()
+        if not len(d):
+            return o.clearance_influence_m
+        env = np.array([t == RobotCollisionType.kEnvironmentCollision for t in c.collision_types()])
+        return float(np.min(d + np.where(env, o.padding_m, 0.0)))
+
+    def _move(self, index: int, phase: str, step: PickPlace, waypoints: list[np.ndarray]) -> None:
+        p, o = self.p, self.p.options
+        t0 = time.perf_counter()
+        times, positions = time_polyline(p.plant, waypoints, p.vmax, p.amax, o.sample_dt_s)
+        t1 = time.perf_counter()
+        tcp = p.tcp_positions(positions)
+        ws = self.cell.workspace
+        for k, point in enumerate(tcp):
+            if not ws.contains(point, 1e-3):
+                where = "({:.3f}, {:.3f}, {:.3f}) m".format(*point)
+                raise self._fail(
+                    index, phase, step, f"the TCP leaves the workspace at {where} (t = {times[k]:.2f} s)"
+                )
+        for q in positions:
+            self.min_clearance = min(self.min_clearance, self._clearance(q))
+        self.timings["timing_s"] += t1 - t0
+        self.timings["checks_s"] += time.perf_counter() - t1
+        self.items.append(Move(index, phase, JointTrajectory(times, positions), tcp_positions=tcp))

@@ -1,0 +1,176 @@
+"""The "drake" planner: every sample of every planned trajectory within the joint limits,
+the scaled axis speeds, the accelerations, the workspace, and clear of the scene."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mlmd_plugins.drake.planner import DrakePlanner
+from mlmd_plugins.drake.robot import joint_limits, speed_limits
+from mlmd_plugins.drake.scenes import (
+    default_cell,
+    into_containers,
+    make_object,
+    random_scene,
+    scene_of,
+    tool_pose,
+)
+from pydrake.planning import RobotCollisionType
+
+from mlmd.components import ComponentContext, MotionPlanner, StageError
+from mlmd.config import ConfigError
+from mlmd.model import ActionSequence, GripperCommand, Move, PickPlace
+
+PHASES = ["approach", "grasp", "lift", "transfer", "place", "retreat"]
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return default_cell()
+
+
+@pytest.fixture(scope="module")
+def planner(cell):
+    p = DrakePlanner(ComponentContext(cell, {}, Path("/tmp/unused"), "drake"))
+    p.configure()
+    return p
+
+
+def true_gap(planner, q) -> float:
+    """The smallest robot gap at q, measured independently of the planner's own number."""
+    c = planner.checker.CalcRobotClearance(q, 0.05)
+    if not len(c.distances()):
+        return 0.05
+    pad = [
+        planner.options.padding_m if t == RobotCollisionType.kEnvironmentCollision else 0.0
+        for t in c.collision_types()
+    ]
+    return float(np.min(c.distances() + np.array(pad)))
+
+
+def check_plan(planner, cell, plan, steps: int) -> None:
+    lower, upper = joint_limits(cell.robot)
+    vmax = speed_limits(cell.robot)
+    amax = vmax * planner.options.accel_factor
+    phases = [i.phase if isinstance(i, Move) else ("close" if i.closed else "open") for i in plan.items]
+    one = [*PHASES[:2], "close", *PHASES[2:5], "open", "retreat"]
+    assert phases == one * steps
+    previous_end = np.radians(cell.robot.home_deg)
+    for move in plan.moves():
+        t, q = move.trajectory.times, move.trajectory.positions
+        assert np.all(np.diff(t) > 0)
+        np.testing.assert_allclose(q[0], previous_end, atol=1e-9)  # moves join up
+        previous_end = q[-1]
+        assert np.all(q >= lower - 1e-9) and np.all(q <= upper + 1e-9)
+        if len(t) > 2:
+            v = np.diff(q, axis=0) / np.diff(t)[:, None]
+            assert np.all(np.abs(v) <= vmax * 1.001), (
+                f"{move.phase}: speed {np.max(np.abs(v) / vmax):.3f} x limit"
+            )
+            a = np.diff(v, axis=0) / np.diff(t)[1:, None]
+            assert np.all(np.abs(a) <= amax * 1.05), (
+                f"{move.phase}: accel {np.max(np.abs(a) / amax):.3f} x limit"
+            )
+        assert move.tcp_positions.shape == (len(t), 3)
+        for point in move.tcp_positions:
+            assert cell.workspace.contains(point, 1e-3)
+    assert plan.checks["collision_free"] and plan.checks["speed_limits"] and plan.checks["joint_limits"]
+    assert plan.checks["min_clearance_m"] >= plan.checks["padding_m"] - 1e-9
+
+
+def test_is_a_motion_planner(planner):
+    assert isinstance(planner, MotionPlanner)
+
+
+def test_random_scenes_every_sample_within_limits_and_clear(planner, cell):
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        scene = random_scene(cell, rng, dragged=2, containers=2)
+        actions = into_containers(scene)
+        plan = planner.plan(actions, scene)
+        check_plan(planner, cell, plan, len(actions.steps))
+        # the TCP is where the step said at grasp and at release
+        grasps = [m for m in plan.moves() if m.phase in ("grasp", "place")]
+        targets = [p for s in actions.steps for p in (s.pick, s.place)]
+        for move, target in zip(grasps, targets, strict=True):
+            np.testing.assert_allclose(move.tcp_positions[-1], target.position, atol=1e-3)
+
+
+def test_clearance_is_independently_verified_with_the_world_of_each_phase(planner, cell):
+    # replay: rebuild the world of a one-step plan and measure every sample of the
+    # free-space moves (approach with every object present)
+    scene = scene_of(
+        cell,
+        [
+            make_object(cell, "white_container", 0.45, 0.12, 0.3),
+            make_object(cell, "hexagon", 0.38, -0.12, 0.5),
+        ],
+    )
+    plan = planner.plan(into_containers(scene), scene)
+    approach = plan.moves()[0]
+    from mlmd_plugins.drake.planner import _Job
+
+    _Job(planner, scene)  # the start-of-job world: all objects where detected
+    gaps = [true_gap(planner, q) for q in approach.trajectory.positions]
+    assert min(gaps) >= planner.options.padding_m - 1e-9
+    assert plan.checks["min_clearance_m"] <= min(gaps) + 1e-9
+
+
+def test_gripper_commands_follow_the_descent(planner, cell):
+    scene = scene_of(
+        cell,
+        [
+            make_object(cell, "black_container", 0.40, 0.15, 0.0),
+            make_object(cell, "square", 0.40, -0.15, 0.0),
+        ],
+    )
+    plan = planner.plan(into_containers(scene), scene)
+    kinds = [type(i) for i in plan.items]
+    assert kinds.count(GripperCommand) == 2
+    close = plan.items[2]
+    assert isinstance(close, GripperCommand) and close.closed and close.step_index == 0
+
+
+def test_an_unreachable_step_names_the_step_and_the_reason(planner, cell):
+    scene = scene_of(
+        cell,
+        [make_object(cell, "black_container", 0.40, 0.15, 0.0), make_object(cell, "round", 0.40, -0.15, 0.0)],
+    )
+    good = into_containers(scene).steps[0]
+    far = PickPlace(1, "round", good.pick, tool_pose(np.array([0.95, 0.0, 0.03])), "black_container")
+    with pytest.raises(StageError, match=r"step 1 \(transfer, round\).*out of reach"):
+        planner.plan(ActionSequence(1, (good, far), "test"), scene)
+
+
+def test_a_step_into_an_obstacle_fails(planner, cell):
+    # placing the round part exactly where the square stands: the descent would crush it
+    scene = scene_of(
+        cell, [make_object(cell, "square", 0.42, 0.10, 0.0), make_object(cell, "round", 0.40, -0.15, 0.0)]
+    )
+    step = PickPlace(
+        1,
+        "round",
+        tool_pose(np.array(scene.objects[1].position)),
+        tool_pose(np.array([0.42, 0.10, 0.03])),
+        "square",
+    )
+    with pytest.raises(StageError, match=r"step 0 \(place, round\)"):
+        planner.plan(ActionSequence(1, (step,), "test"), scene)
+
+
+def test_a_wrong_object_index_fails_clearly(planner, cell):
+    scene = scene_of(cell, [make_object(cell, "round", 0.40, -0.15, 0.0)])
+    step = PickPlace(
+        3, "round", tool_pose(np.array([0.4, -0.15, 0.025])), tool_pose(np.array([0.4, 0.1, 0.03])), "x"
+    )
+    with pytest.raises(StageError, match="object_index 3"):
+        planner.plan(ActionSequence(1, (step,), "test"), scene)
+
+
+def test_bad_settings_name_the_key(cell):
+    with pytest.raises(ConfigError, match=r"stages\.planner\.settings\.padding_m"):
+        DrakePlanner(ComponentContext(cell, {"padding_m": "wide"}, Path("/tmp"), "drake"))
+    with pytest.raises(ConfigError, match=r"settings\.nonsense"):
+        DrakePlanner(ComponentContext(cell, {"nonsense": 1}, Path("/tmp"), "drake"))
