@@ -199,7 +199,7 @@ def _rescaled(script: DemoScript, k: float) -> DemoScript:
 
 
 def frame_count(script: DemoScript, fps: float) -> int:
-    return int(math.ceil(script.duration * fps))
+    return math.ceil(script.duration * fps)
 
 
 def render_demo(

@@ -190,7 +190,7 @@ def _truth(job: SyntheticJob, first: Frame, last, poses, visible, ids, scene_fra
     n = frame_count(script, fps)
 
     def frame_of(t: float) -> int:
-        return min(int(round(t * fps)), n - 1)
+        return min(round(t * fps), n - 1)
 
     picks = tuple(
         PickPlaceTruth(

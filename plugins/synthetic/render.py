@@ -276,10 +276,10 @@ class Renderer:
     ) -> None:
         pix = [self._pixels(p) for p in layer.polygons]
         allp = np.vstack(pix)
-        x0 = max(int(math.floor(allp[:, 0].min())) - 1, 0)
-        y0 = max(int(math.floor(allp[:, 1].min())) - 1, 0)
-        x1 = min(int(math.ceil(allp[:, 0].max())) + 2, self.width)
-        y1 = min(int(math.ceil(allp[:, 1].max())) + 2, self.height)
+        x0 = max(math.floor(allp[:, 0].min()) - 1, 0)
+        y0 = max(math.floor(allp[:, 1].min()) - 1, 0)
+        x1 = min(math.ceil(allp[:, 0].max()) + 2, self.width)
+        y1 = min(math.ceil(allp[:, 1].max()) + 2, self.height)
         if x1 <= x0 or y1 <= y0:
             return
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
