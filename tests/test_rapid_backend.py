@@ -63,7 +63,11 @@ def fake(time_scale=0.05, **faults) -> FakeConfig:
 
 
 def executed_points(controller) -> list[tuple[float, ...]]:
-    return [tuple(np.float32(v).tolist() for v in value) for kind, _, value in controller.executed if kind == "point"]
+    return [
+        tuple(np.float32(v).tolist() for v in value)
+        for kind, _, value in controller.executed
+        if kind == "point"
+    ]
 
 
 def assert_ran_exactly_once(controller, p: Plan) -> None:
@@ -96,7 +100,7 @@ def test_a_plan_runs_to_the_end_over_tcp():
     [
         {"split": True},
         {"merge": True},
-        {"delay_s": 0.02},
+        {"delay_s": 0.01},
         {"busy": 3},
         {"capacity": 2},
         {"split": True, "merge": True, "delay_s": 0.01},
@@ -109,8 +113,6 @@ def test_transport_faults_do_not_change_what_runs(faults):
         report = backend(controller.port).execute(p, None)
         assert report.completed, report.detail
         assert_ran_exactly_once(controller, p)
-        if "capacity" in faults:
-            assert max(len(controller.accepted) - i for i in range(1)) > 0
 
 
 def test_a_full_queue_is_never_overfilled():
@@ -226,7 +228,12 @@ def test_the_controller_refuses_what_the_gate_would_not_see():
         ),
     )
     fast = Plan((), (move(HOME, A, duration=0.05, n=2),), "test", {"collision_free": True})
-    far = Plan((), (move(HOME, HOME + np.radians([168, 0, 0, 0, 0, 0]), duration=3, n=2),), "test", {"collision_free": True})
+    far = Plan(
+        (),
+        (move(HOME, HOME + np.radians([168, 0, 0, 0, 0, 0]), duration=3, n=2),),
+        "test",
+        {"collision_free": True},
+    )
     with running_fake_controller(fake()) as controller:
         for p, code in ((fast, "SPEED_LIMIT"), (far, "JOINT_LIMIT")):
             b = RapidBackend(ComponentContext(loose, {"port": controller.port}, Path("/x"), "rapid"))

@@ -517,6 +517,10 @@ def running_fake_controller(
         started.set()
         loop.run_forever()
         loop.run_until_complete(controller.close())
+        rest = asyncio.all_tasks(loop)
+        for task in rest:
+            task.cancel()
+        loop.run_until_complete(asyncio.gather(*rest, return_exceptions=True))
         loop.close()
 
     thread = threading.Thread(target=run, name="fake-irb120", daemon=True)
