@@ -29,6 +29,7 @@ SIM_CELL = Path(__file__).resolve().parents[2] / "cell_configs" / "sim_cell.yaml
 #: horizontal distance from the base axis that the tool-down arm reaches comfortably
 REACH_M = (0.24, 0.50)
 GAP_M = 0.02  # free space between the footprints of two objects
+SLOT_MARGIN_M = 0.007  # between a part put in a container and its walls
 
 
 def default_cell() -> CellConfig:
@@ -154,7 +155,9 @@ def into_containers(
         _, box = boxes[n % len(boxes)]
         slot = (n // len(boxes)) % 4  # up to four parts per container, in its quadrants
         inner = shape_of(box.class_name).inner_outline()
-        off = 0.0 if len(parts) <= len(boxes) else 0.45 * float(np.abs(inner).max(axis=0)[0])
+        # a quadrant's centre, as far out as the part fits with room for the planner's padding
+        room = float(np.abs(inner).max(axis=0).min()) - shape_of(part.class_name).radius - SLOT_MARGIN_M
+        off = 0.0 if len(parts) <= len(boxes) else max(0.0, room) / math.sqrt(2)
         dx, dy = [(-off, -off), (off, off), (-off, off), (off, -off)][slot]
         c, s = math.cos(box.yaw), math.sin(box.yaw)
         x, y = box.position[0] + c * dx - s * dy, box.position[1] + s * dx + c * dy
