@@ -4,7 +4,7 @@ Videos (UCF101 style)::
 
     videos/<video_type>/<name>.mp4      one folder per class
     videos/<video_type>/<name>.json     the ground truth of that demo
-    videos/manifest.csv                 path, label, video_type, task, split, seed, lighting, fps, frames, duration_s
+    videos/manifest.csv                 one row per video: path, label, video_type, task, split, ...
 
 Detection images (YOLO style)::
 
@@ -78,9 +78,8 @@ class Progress:
         width = 30
         filled = int(width * self.done / max(self.total, 1))
         elapsed = time.monotonic() - self.start
-        self.stream.write(
-            f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} {elapsed:.1f} s"
-        )
+        bar = "#" * filled + "." * (width - filled)
+        self.stream.write(f"\r{self.label} [{bar}] {self.done}/{self.total} {elapsed:.1f} s")
         if self.done >= self.total:
             self.stream.write("\n")
         self.stream.flush()
@@ -190,9 +189,8 @@ def yolo_lines(
         if (x2 - x1) < min_pixels or (y2 - y1) < min_pixels:
             continue
         xc, yc = (x1 + x2) / 2 / width, (y1 + y2) / 2 / height
-        lines.append(
-            f"{class_names.index(o.class_name)} {xc:.6f} {yc:.6f} {(x2 - x1) / width:.6f} {(y2 - y1) / height:.6f}"
-        )
+        w, h = (x2 - x1) / width, (y2 - y1) / height
+        lines.append(f"{class_names.index(o.class_name)} {xc:.6f} {yc:.6f} {w:.6f} {h:.6f}")
     return lines
 
 
