@@ -112,3 +112,18 @@ def test_bad_settings_name_the_key(cell, tmp_path):
 
     with pytest.raises(ConfigError, match=r"stages\.backend\.settings\.realtime_factor"):
         DrakeSimBackend(ComponentContext(cell, {"realtime_factor": -1}, tmp_path, "drake_sim"))
+
+
+def test_record_html_saves_a_static_replay(cell, planner, tmp_path):
+    scene = scene_of(
+        cell,
+        [make_object(cell, "black_container", 0.42, 0.14, 0.0), make_object(cell, "round", 0.36, -0.1, 0)],
+    )
+    plan = planner.plan(into_containers(scene), scene)
+    b = backend(cell, tmp_path, record_html="record/run.html")
+    report = b.execute(plan, scene)
+    assert report.completed
+    assert report.artifacts == (tmp_path / "record" / "run.html",)
+    html = report.artifacts[0].read_text()
+    assert "<title>Drake MeshCat" in html and "handle_command_bytearray" in html
+    b.deactivate()

@@ -86,6 +86,10 @@ class DrakeSimBackend(Component):
             )
         self.realtime_factor = float(factor)
         self.port = s.get("meshcat_port", 7000)
+        if isinstance(self.port, bool) or not isinstance(self.port, int) or not 0 < self.port < 65536:
+            raise ConfigError(
+                self.cell.source, f"{where}.meshcat_port", f"expected a TCP port, got {self.port!r}"
+            )
         record = s.get("record_html")
         if record is not None and (not isinstance(record, str) or not record):
             raise ConfigError(
@@ -96,10 +100,12 @@ class DrakeSimBackend(Component):
         self.meshcat = None
 
     def activate(self) -> None:
-        if self.meshcat_wanted and self.meshcat is None:
+        if (self.meshcat_wanted or self.record_html is not None) and self.meshcat is None:
             from pydrake.geometry import Meshcat, MeshcatParams
 
-            self.meshcat = Meshcat(MeshcatParams(host="localhost", port=int(self.port)))
+            # a recording alone needs a Meshcat too; it takes any free port from 7000 on
+            port = int(self.port) if self.meshcat_wanted else None
+            self.meshcat = Meshcat(MeshcatParams(host="localhost", port=port))
 
     def deactivate(self) -> None:
         self.meshcat = None
@@ -123,7 +129,7 @@ class DrakeSimBackend(Component):
             )
             for o in scene.objects
         ]
-        world = _World(self.cell, parts, self.meshcat if (self.meshcat_wanted or self.record_html) else None)
+        world = _World(self.cell, parts, self.meshcat)
         recording = self.record_html is not None and world.meshcat is not None
         if recording:
             world.meshcat.StartRecording(frames_per_second=30.0)
