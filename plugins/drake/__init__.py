@@ -30,3 +30,12 @@ def register_planners(register):
 @hookimpl
 def register_backends(register):
     register("drake_sim", _backend)
+
+
+@hookimpl
+def register_commands(register):
+    from mlmd_plugins.drake import bench
+
+    register(
+        ("bench", "plan"), "benchmark the Drake planner on random reachable scenes", bench.setup, bench.run
+    )

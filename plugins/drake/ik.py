@@ -47,8 +47,10 @@ class TcpIk:
         self.lower, self.upper = lower, upper
         self.restarts, self.rng = restarts, rng
         self.solver = SnoptSolver()
-        self.solves = 0  # for the benchmark: how many programs were solved
+        # for the benchmark: programs solved, and per target: solved or not, time taken
+        self.solves = 0
         self.solve_time_s = 0.0
+        self.targets: list[tuple[bool, float]] = []
 
     def solve(
         self,
@@ -61,13 +63,16 @@ class TcpIk:
         given), near ``seed``, within limits, for which ``accept`` holds; None if none found."""
         seeds = [np.clip(seed, self.lower, self.upper)]
         seeds += [self.rng.uniform(self.lower, self.upper) for _ in range(self.restarts)]
+        started = time.perf_counter()
         for start in seeds:
             t0 = time.perf_counter()
             q = self._solve_once(np.asarray(position, float), yaw, start, seeds[0])
             self.solves += 1
             self.solve_time_s += time.perf_counter() - t0
             if q is not None and accept(q):
+                self.targets.append((True, time.perf_counter() - started))
                 return q
+        self.targets.append((False, time.perf_counter() - started))
         return None
 
     def _solve_once(
