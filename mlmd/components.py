@@ -24,6 +24,7 @@ from mlmd.model import (
     DetectedScene,
     ExecutionReport,
     JobRequest,
+    ObservedDemo,
     Plan,
     Prompt,
     SceneCapture,
@@ -102,7 +103,7 @@ class Detector(Protocol):
 class TaskTemplate(Protocol):
     """One task of the paper: its number, video type, template and goal.
 
-    ``fill`` builds the prompt from the detected scene and the demo (raising
+    ``fill`` builds the prompt from the detected scene and the observed demo (raising
     ``StageError`` when it cannot be filled, ``NeedsOperator`` when it is ambiguous);
     ``goal_reached`` decides success from the final object poses.
     """
@@ -111,7 +112,7 @@ class TaskTemplate(Protocol):
     video_type: str
     template: str
 
-    def fill(self, demo: Demo, scene: DetectedScene, job: JobRequest) -> Prompt: ...
+    def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt: ...
 
     def goal_reached(self, prompt: Prompt, scene: DetectedScene, report: ExecutionReport) -> bool: ...
 
@@ -120,7 +121,7 @@ class TaskTemplate(Protocol):
 class ActionPredictor(Protocol):
     """Reads a prompt grounded in the detected scene and predicts pick-and-place steps."""
 
-    def predict(self, prompt: Prompt, scene: DetectedScene, demo: Demo) -> ActionSequence: ...
+    def predict(self, prompt: Prompt, scene: DetectedScene, observed: ObservedDemo) -> ActionSequence: ...
 
 
 @runtime_checkable

@@ -7,8 +7,8 @@ numpy arrays: RGB ``uint8`` of shape (H, W, 3), depth ``uint16`` millimetres of 
 
 The flow of one job::
 
-    JobRequest -> Demo -> TaskLabel -> SceneCapture -> DetectedScene -> Prompt
-               -> ActionSequence -> Plan -> ExecutionReport
+    JobRequest -> Demo -> TaskLabel -> SceneCapture -> DetectedScene (+ ObservedDemo)
+               -> Prompt -> ActionSequence -> Plan -> ExecutionReport
 """
 
 from __future__ import annotations
@@ -256,6 +256,46 @@ class DetectedScene:
         return tuple(o for o in self.objects if o.category == category)
 
 
+class KeyFrameKind(enum.StrEnum):
+    START = "start"  # the scene before the demonstrator's hand enters
+    PAUSE = "pause"  # a still moment in between, with the scene changed since the last one
+    END = "end"  # the scene after the hand has left
+
+
+@dataclass(frozen=True)
+class KeyFrame:
+    """A still moment of the demo and what the detector found in it.
+
+    Demo frames have no depth, so their objects lie on the table plane (height 0) and
+    are located through the same calibrated camera as the scene.
+    """
+
+    index: int
+    time_s: float
+    kind: KeyFrameKind
+    image: np.ndarray
+    objects: tuple[DetectedObject, ...]
+
+
+@dataclass(frozen=True)
+class ObservedDemo:
+    """The demo as the prompt needs it: its key frames, first START, last END."""
+
+    demo: Demo
+    key_frames: tuple[KeyFrame, ...]
+
+    @property
+    def start(self) -> KeyFrame:
+        return self.key_frames[0]
+
+    @property
+    def end(self) -> KeyFrame:
+        return self.key_frames[-1]
+
+    def pauses(self) -> tuple[KeyFrame, ...]:
+        return tuple(k for k in self.key_frames if k.kind == KeyFrameKind.PAUSE)
+
+
 # --------------------------------------------------------------------------- prompt
 
 
@@ -270,15 +310,22 @@ class SegmentKind(enum.StrEnum):
 class PromptSegment:
     """One piece of a multimodal prompt.
 
-    Text and nouns carry ``text``; images carry ``image``. An object image names the
-    index of the detected object it shows (``object_index``) and its ``category``.
+    Text and nouns carry ``text``; images carry ``image``. An object image carries the
+    detection it was cropped from (``object``: class, category, crop) and the index of
+    that detection in the current scene (``object_index``). A scene image carries the
+    objects found in it (``objects``), the object-centric tokens a VIMA-style policy reads.
     """
 
     kind: SegmentKind
     text: str = ""
     image: np.ndarray | None = None
+    object: DetectedObject | None = None
     object_index: int | None = None
-    category: Category | None = None
+    objects: tuple[DetectedObject, ...] = ()
+
+    @property
+    def category(self) -> Category | None:
+        return self.object.category if self.object is not None else None
 
 
 @dataclass(frozen=True)

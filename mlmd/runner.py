@@ -20,6 +20,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
 import structlog
 
 from mlmd.components import NeedsOperator, StageError
@@ -27,7 +28,15 @@ from mlmd.config import CellConfig
 from mlmd.jobfiles import JobStore, request_from_record
 from mlmd.journal import Journal, StaleTransition
 from mlmd.machine import HOLDING, TERMINAL, Outcome, State, TransitionError, operator_outcome
-from mlmd.model import JobRequest, TaskLabel, video_type_of_task
+from mlmd.model import (
+    Demo,
+    JobRequest,
+    KeyFrame,
+    ObservedDemo,
+    SceneCapture,
+    TaskLabel,
+    video_type_of_task,
+)
 from mlmd.plugins import Plugins
 
 log = structlog.get_logger("mlmd.runner")
@@ -41,6 +50,34 @@ STAGE_KINDS: Mapping[State, tuple[str, ...]] = {
     State.PLAN: ("predictor", "planner"),
     State.EXECUTE: ("backend",),
 }
+
+
+#: The record name of the observed demo (key frames and their objects), saved in DETECT.
+OBSERVED = "OBSERVED"
+
+
+def observe_demo(demo: Demo, detector: Any, capture: SceneCapture) -> ObservedDemo:
+    """Find the demo's key frames and detect objects in each, through the cell camera.
+
+    Demo frames carry no depth: they are handed to the detector with an all-zero depth
+    image, so their objects are located on the table plane.
+    """
+    from mlmd.keyframes import find_key_frames
+
+    k = capture.intrinsics
+    if (demo.width, demo.height) != (k.width, k.height):
+        raise StageError(
+            f"{demo.video}: the demo is {demo.width}x{demo.height} but the cell camera is "
+            f"{k.width}x{k.height}; demos must be recorded by the cell camera"
+        )
+    no_depth = np.zeros((k.height, k.width), np.uint16)
+    frames = []
+    for moment in find_key_frames(demo.video):
+        view = SceneCapture(moment.rgb, no_depth, k, capture.camera_pose, capture.captured_at)
+        frames.append(
+            KeyFrame(moment.index, moment.time_s, moment.kind, moment.rgb, detector.detect(view).objects)
+        )
+    return ObservedDemo(demo, tuple(frames))
 
 
 class MissingStage(Exception):
@@ -236,21 +273,25 @@ class JobRunner:
 
     def _detect(self, job: JobRequest) -> StepResult:
         capture = self.component("scene_source").capture(job)
-        scene = self.component("detector").detect(capture)
+        detector = self.component("detector")
+        scene = detector.detect(capture)
+        demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
+        observed = observe_demo(demo, detector, capture)
+        self.store.save_stage(job.job_id, OBSERVED, observed)
         self.store.save_stage(job.job_id, State.DETECT, scene)
         names = ", ".join(o.class_name for o in scene.objects) or "nothing"
-        return StepResult(
-            Outcome.OK, f"{len(scene.objects)} objects: {names}", {"objects": len(scene.objects)}
-        )
+        frames = len(observed.key_frames)
+        data = {"objects": len(scene.objects), "key_frames": frames}
+        return StepResult(Outcome.OK, f"{len(scene.objects)} objects: {names}; {frames} key frames", data)
 
     def _prompt(self, job: JobRequest) -> StepResult:
         label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)
         templates = self.plugins.task_templates()
         if label.task not in templates:
             raise MissingStage(f"no task template for task {label.task}")
-        demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
+        observed = self.store.load_stage(job.job_id, OBSERVED)
         scene = self.store.load_stage(job.job_id, State.DETECT)
-        prompt = templates[label.task].fill(demo, scene, job)
+        prompt = templates[label.task].fill(observed, scene, job)
         self.store.save_stage(job.job_id, State.PROMPT, prompt)
         return StepResult(Outcome.OK, prompt.text())
 
@@ -259,8 +300,8 @@ class JobRunner:
 
         prompt = self.store.load_stage(job.job_id, State.PROMPT)
         scene = self.store.load_stage(job.job_id, State.DETECT)
-        demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
-        actions = self.component("predictor").predict(prompt, scene, demo)
+        observed = self.store.load_stage(job.job_id, OBSERVED)
+        actions = self.component("predictor").predict(prompt, scene, observed)
         plan = self.component("planner").plan(actions, scene)
         violations = check_plan(plan, self.cell)
         if violations:

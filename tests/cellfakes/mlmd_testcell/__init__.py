@@ -36,6 +36,7 @@ from mlmd.model import (
     JobRequest,
     JointTrajectory,
     Move,
+    ObservedDemo,
     PickPlace,
     Plan,
     Pose,
@@ -58,23 +59,42 @@ def _pause(stage: str) -> None:
         raise StageError(f"test cell: {stage} told to fail")
 
 
+SIZE = 32  # the test camera's image size in pixels
+
+
+def write_video(path: Path, frames: int = 20, fps: float = 10.0) -> None:
+    """A real little video: a grey square crossing a dark field, then still."""
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (SIZE, SIZE))
+    for i in range(frames):
+        frame = np.full((SIZE, SIZE, 3), 30, np.uint8)
+        x = min(i, frames // 2) + 4
+        frame[10:18, x : x + 8] = 200
+        writer.write(frame)
+    writer.release()
+
+
 class TextDemoSource(Component):
-    """Reads ``demo.txt`` from the job folder: a line ``task N``."""
+    """Reads ``demo.txt`` from the job folder (a line ``task N``) and makes its video."""
 
     def get_demo(self, job: JobRequest) -> Demo:
         _pause("AWAIT_DEMO")
         path = job.folder / "demo.txt"
         if not path.exists():
             raise StageError(f"{path}: missing")
-        return Demo(video=path, fps=10.0, frame_count=20, width=64, height=64)
+        video = job.folder / "demo.avi"
+        if not video.exists():
+            write_video(video)
+        return Demo(video=video, fps=10.0, frame_count=20, width=SIZE, height=SIZE)
 
 
 class BlankScene(Component):
     def capture(self, job: JobRequest) -> SceneCapture:
         return SceneCapture(
-            rgb=np.zeros((8, 8, 3), np.uint8),
-            depth_mm=np.full((8, 8), 450, np.uint16),
-            intrinsics=CameraIntrinsics(8, 8, 6.0, 6.0, 4.0, 4.0),
+            rgb=np.zeros((SIZE, SIZE, 3), np.uint8),
+            depth_mm=np.full((SIZE, SIZE), 450, np.uint16),
+            intrinsics=CameraIntrinsics(SIZE, SIZE, 24.0, 24.0, SIZE / 2, SIZE / 2),
             camera_pose=Pose((0.4, 0.0, 0.45)),
         )
 
@@ -84,7 +104,7 @@ class TextClassifier(Component):
 
     def classify(self, demo: Demo, job: JobRequest) -> TaskLabel:
         _pause("CLASSIFY")
-        words = Path(demo.video).read_text().split()
+        words = (Path(demo.video).parent / "demo.txt").read_text().split()
         task = int(words[1]) if len(words) > 1 and words[0] == "task" else 1
         confidence = float(os.environ.get("MLMD_TEST_CONFIDENCE", "0.95"))
         vt = video_type_of_task(task)
@@ -131,7 +151,7 @@ class Template:
         self.video_type = video_type_of_task(task)
         self.template = "Put the {dragged object} into the {base object}."
 
-    def fill(self, demo: Demo, scene: DetectedScene, job: JobRequest) -> Prompt:
+    def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt:
         _pause("PROMPT")
         d, b = scene.objects[0], scene.objects[1]
         return Prompt(
@@ -139,9 +159,9 @@ class Template:
             self.template,
             (
                 PromptSegment(SegmentKind.TEXT, "Put the "),
-                PromptSegment(SegmentKind.OBJECT_IMAGE, image=d.crop, object_index=0, category=d.category),
+                PromptSegment(SegmentKind.OBJECT_IMAGE, image=d.crop, object=d, object_index=0),
                 PromptSegment(SegmentKind.TEXT, " into the "),
-                PromptSegment(SegmentKind.OBJECT_IMAGE, image=b.crop, object_index=1, category=b.category),
+                PromptSegment(SegmentKind.OBJECT_IMAGE, image=b.crop, object=b, object_index=1),
                 PromptSegment(SegmentKind.TEXT, "."),
             ),
         )
@@ -153,7 +173,7 @@ class Template:
 
 
 class StraightPredictor(Component):
-    def predict(self, prompt: Prompt, scene: DetectedScene, demo: Demo) -> ActionSequence:
+    def predict(self, prompt: Prompt, scene: DetectedScene, observed: ObservedDemo) -> ActionSequence:
         d, b = scene.objects[0], scene.objects[1]
         step = PickPlace(0, d.class_name, Pose(d.position), Pose(b.position), b.class_name)
         return ActionSequence(prompt.task, (step,), "test")
