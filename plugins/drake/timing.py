@@ -16,7 +16,7 @@ from pydrake.multibody.optimization import Toppra
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.trajectories import PiecewisePolynomial
 
-GRID_POINTS = 24
+GRID_POINTS = 12
 
 
 def time_segment(
