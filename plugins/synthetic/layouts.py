@@ -61,7 +61,8 @@ class Goal:
     the floor of container ``target_id``), ``at`` (centre within ``tolerance`` of
     ``position``), ``stays`` (centre within ``tolerance`` of where it was), ``not_inside``
     (not in container ``target_id``), ``clear`` (centre at least ``tolerance`` from
-    ``position``: a spot that must be freed)."""
+    ``position``: a spot that must be freed), ``visit`` (put down inside container
+    ``target_id`` on the way, visits in the order of the goals: task 6)."""
 
     object_id: int
     kind: str
@@ -263,4 +264,5 @@ def goals(layout: TaskLayout, scene: tuple[PlacedObject, ...]) -> tuple[Goal, ..
             Goal(still.id, "stays", position=(still.x, still.y), tolerance=0.01),
         )
     dragged = layout.transfers[-1].object_id
-    return (Goal(dragged, "inside", layout.container_order[-1]),)
+    visits = tuple(Goal(dragged, "visit", c) for c in layout.container_order[:-1])
+    return (*visits, Goal(dragged, "inside", layout.container_order[-1]))

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -203,6 +203,8 @@ def goal_met(goal: Goal, scene: SceneTruth, final: Mapping[int, tuple[float, flo
             o = o.moved(x, y, yaw, o.z)
         return o
 
+    if goal.kind == "visit":
+        raise ValueError("a visit goal depends on the order of releases; use succeeded(..., releases)")
     obj = placed(goal.object_id)
     if goal.kind in ("inside", "not_inside"):
         assert goal.target_id is not None
@@ -217,9 +219,34 @@ def goal_met(goal: Goal, scene: SceneTruth, final: Mapping[int, tuple[float, flo
     raise ValueError(f"unknown goal kind {goal.kind!r}")
 
 
-def succeeded(truth: GroundTruth, final: Mapping[int, tuple[float, float, float]]) -> bool:
-    """The paper's success for a job: every goal holds for the final object poses."""
-    return all(goal_met(g, truth.current_scene, final) for g in truth.goals)
+def succeeded(
+    truth: GroundTruth,
+    final: Mapping[int, tuple[float, float, float]],
+    releases: Sequence[tuple[int, tuple[float, float, float]]] = (),
+) -> bool:
+    """The paper's success for a job: every goal holds for the final object poses.
+
+    ``releases`` lists, in execution order, each (object id, (x, y, yaw)) where the robot
+    put an object down; ``visit`` goals (task 6) must be met by releases in their order.
+    """
+    return _visits_met(truth, releases) and all(
+        goal_met(g, truth.current_scene, final) for g in truth.goals if g.kind != "visit"
+    )
+
+
+def _visits_met(truth: GroundTruth, releases: Sequence[tuple[int, tuple[float, float, float]]]) -> bool:
+    pending = [g for g in truth.goals if g.kind == "visit"]
+    for ident, (x, y, yaw) in releases:
+        if not pending:
+            break
+        goal = pending[0]
+        if ident != goal.object_id or goal.target_id is None:
+            continue
+        obj = truth.current_scene.by_id(ident).placed().moved(x, y, yaw)
+        host = truth.current_scene.by_id(goal.target_id).placed()
+        if inside(obj.outline(), host.inner_outline()):
+            pending.pop(0)
+    return not pending
 
 
 def placement_error(truth: GroundTruth, final: Mapping[int, tuple[float, float, float]]) -> float:
