@@ -38,7 +38,8 @@ def arm():
     handles = add_irb120(builder.plant(), builder.parser(), ToolConfig("suction", (0.0, 0.0, 0.10)))
     plant = builder.plant()
     plant.Finalize()
-    return plant, plant.CreateDefaultContext(), handles
+    yield plant, plant.CreateDefaultContext(), handles
+    del builder  # the builder owns the plant: it must outlive the tests
 
 
 def pose(arm, frame, q) -> np.ndarray:

@@ -22,6 +22,7 @@ from pydrake.planning import RobotCollisionType
 from mlmd.components import ComponentContext, MotionPlanner, StageError
 from mlmd.config import ConfigError
 from mlmd.model import ActionSequence, GripperCommand, Move, PickPlace
+from mlmd.safety import check_plan as check_plan_safe
 
 PHASES = ["approach", "grasp", "lift", "transfer", "place", "retreat"]
 
@@ -78,6 +79,7 @@ def check_plan(planner, cell, plan, steps: int) -> None:
             assert cell.workspace.contains(point, 1e-3)
     assert plan.checks["collision_free"] and plan.checks["speed_limits"] and plan.checks["joint_limits"]
     assert plan.checks["min_clearance_m"] >= plan.checks["padding_m"] - 1e-9
+    assert check_plan_safe(plan, cell) == []  # the core's safety gate agrees
 
 
 def test_is_a_motion_planner(planner):

@@ -71,4 +71,6 @@ def time_polyline(
             times.append(t[1:] + t_end)
             positions.append(q[1:])
             t_end += t[-1]
+    if t_end == 0.0:  # nothing to move: hold still for one sample (a move has two at least)
+        return np.array([0.0, dt]), np.repeat(waypoints[0][None, :], 2, axis=0)
     return np.concatenate(times), np.concatenate(positions)
