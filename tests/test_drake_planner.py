@@ -176,3 +176,22 @@ def test_bad_settings_name_the_key(cell):
         DrakePlanner(ComponentContext(cell, {"padding_m": "wide"}, Path("/tmp"), "drake"))
     with pytest.raises(ConfigError, match=r"settings\.nonsense"):
         DrakePlanner(ComponentContext(cell, {"nonsense": 1}, Path("/tmp"), "drake"))
+
+
+def test_descents_are_vertical_lines_within_tolerance(planner, cell):
+    scene = scene_of(
+        cell,
+        [make_object(cell, "white_container", 0.30, 0.22, 0.0), make_object(cell, "flower", 0.50, -0.2, 0.0)],
+    )
+    actions = into_containers(scene)
+    plan = planner.plan(actions, scene)
+    step = actions.steps[0]
+    for move in plan.moves():
+        if move.phase in ("grasp", "lift"):
+            target = np.array(step.pick.position)
+        elif move.phase in ("place", "retreat"):
+            target = np.array(step.place.position)
+        else:
+            continue
+        stray = np.linalg.norm(move.tcp_positions[:, :2] - target[:2], axis=1)
+        assert np.max(stray) < 0.003, f"{move.phase} strays {np.max(stray) * 1e3:.1f} mm"
