@@ -49,13 +49,13 @@ def register_scene_sources(register):
 
 
 def setup_synth(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``mlmd synth {videos,detection,job}``."""
+    """Arguments of ``mlmd synth {videos,detection,job,sheet}``."""
     parser.add_argument("--cell", type=Path, default=None, help="cell config (default: the simulated cell)")
     parser.add_argument(
         "--seed", type=int, default=0, help="dataset seed; the same seed gives the same files"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    sub = parser.add_subparsers(dest="synth_kind", required=True, metavar="{videos,detection,job}")
+    sub = parser.add_subparsers(dest="synth_kind", required=True, metavar="{videos,detection,job,sheet}")
     videos = sub.add_parser("videos", help="demo videos, one folder per video type, with a CSV manifest")
     videos.add_argument("out", type=Path)
     videos.add_argument("--per-type", type=int, default=10, help="videos of each of the 5 types (9:1 split)")
@@ -69,6 +69,8 @@ def setup_synth(parser: argparse.ArgumentParser) -> None:
     job.add_argument(
         "--moved", choices=("yes", "no", "random"), default="random", help="objects moved since the demo"
     )
+    sheet = sub.add_parser("sheet", help="a contact sheet PNG of every class and video type, bright and dim")
+    sheet.add_argument("out", type=Path, help="the PNG to write")
 
 
 def run_synth(args: argparse.Namespace) -> int:
@@ -97,6 +99,10 @@ def run_synth(args: argparse.Namespace) -> int:
             return 2
         data = write_detection(args.out, args.images, args.seed, cell, progress=not args.quiet)
         print(f"{args.images} images, dataset {data}")
+    elif args.synth_kind == "sheet":
+        from .sheet import write_contact_sheet
+
+        print(f"contact sheet {write_contact_sheet(args.out, cell, args.seed)}")
     else:
         from .job import write_job_folder
 
