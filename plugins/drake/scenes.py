@@ -157,7 +157,7 @@ def into_containers(
         inner = shape_of(box.class_name).inner_outline()
         # a quadrant's centre, as far out as the part fits with room for the planner's padding
         room = float(np.abs(inner).max(axis=0).min()) - shape_of(part.class_name).radius - SLOT_MARGIN_M
-        off = 0.0 if len(parts) <= len(boxes) else max(0.0, room) / math.sqrt(2)
+        off = 0.0 if len(parts) <= len(boxes) else max(0.0, room)
         dx, dy = [(-off, -off), (off, off), (-off, off), (off, -off)][slot]
         c, s = math.cos(box.yaw), math.sin(box.yaw)
         x, y = box.position[0] + c * dx - s * dy, box.position[1] + s * dx + c * dy
