@@ -86,7 +86,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     configure_logging(args.log_level)
     cell = _load_cell(_path(args.config))
-    daemon = Daemon(cell, Plugins(), _path(args.state_dir))
+    daemon = Daemon(cell, Plugins.for_cell(cell), _path(args.state_dir))
     daemon.start()
     daemon.serve_forever()
     return 0
@@ -165,11 +165,11 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     from mlmd.config import ConfigError
     from mlmd.plugins import REGISTRATION_HOOKS, Plugins
 
-    plugins = Plugins()
     failed = 0
     for file in args.files:
         try:
             cell = _load_cell(Path(file))
+            plugins = Plugins.for_cell(cell)
             for kind in REGISTRATION_HOOKS:
                 plugins.choose(cell, kind)
             print(f"{file}: ok ({cell.name})")

@@ -239,6 +239,8 @@ class CellConfig:
     classes: Mapping[str, Category] = field(default_factory=lambda: dict(DEFAULT_CLASSES))
     jobs: JobsConfig = field(default_factory=JobsConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    #: installed plugins this cell must not load, by entry-point name
+    disable_plugins: tuple[str, ...] = ()
     source: Path | None = None  # the file it was loaded from; not read from YAML
 
     def __post_init__(self) -> None:

@@ -37,7 +37,7 @@ def run_demo(
     cell: CellConfig, state_dir: Path, task: int = 1, seed: int = 7, lighting: str = "bright"
 ) -> int:
     """Run one job end to end; return 0 when it reached DONE, 1 otherwise."""
-    plugins = Plugins()
+    plugins = Plugins.for_cell(cell)
     print(f"mlmd demo: cell {cell.name!r} ({cell.source}), task {task}, seed {seed}, {lighting}")
     print(f"record: {state_dir}")
     components = build_components(cell, plugins, state_dir / "data", missing_ok=True)

@@ -61,9 +61,16 @@ class Command:
 class Plugins:
     """A typed facade over pluggy's manager, in the manner of tox 4's."""
 
-    def __init__(self, modules: Iterable[ModuleType | object] = (), entry_points: bool = True) -> None:
+    def __init__(
+        self,
+        modules: Iterable[ModuleType | object] = (),
+        entry_points: bool = True,
+        disabled: Iterable[str] = (),
+    ) -> None:
         self.manager = pluggy.PluginManager(hookspecs.PROJECT)
         self.manager.add_hookspecs(hookspecs)
+        for name in disabled:  # as pytest's "-p no:name": the plugin is never loaded
+            self.manager.set_blocked(name)
         if entry_points:
             self._load_entry_points()
         for module in modules:
@@ -75,9 +82,14 @@ class Plugins:
         self._components: dict[str, dict[str, Registered]] | None = None
         self._templates: dict[int, TaskTemplate] | None = None
 
+    @classmethod
+    def for_cell(cls, cell: CellConfig) -> Plugins:
+        """The plugins a cell uses: every installed one but those its config disables."""
+        return cls(disabled=cell.disable_plugins)
+
     def _load_entry_points(self) -> None:
         for ep in importlib.metadata.entry_points(group=hookspecs.PROJECT):
-            if self.manager.get_plugin(ep.name) is not None:
+            if self.manager.is_blocked(ep.name) or self.manager.get_plugin(ep.name) is not None:
                 continue  # the same distribution seen twice on sys.path
             try:
                 plugin = ep.load()
@@ -90,7 +102,7 @@ class Plugins:
         return self.manager.hook
 
     def plugin_names(self) -> list[str]:
-        return sorted(name for name, _ in self.manager.list_name_plugin())
+        return sorted(name for name, plugin in self.manager.list_name_plugin() if plugin is not None)
 
     def _plugin_of(self, impl: Any) -> str:
         return self.manager.get_name(impl.plugin) or repr(impl.plugin)

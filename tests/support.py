@@ -41,6 +41,7 @@ def write_test_config(path: Path, state_dir: Path | None = None, **jobs: object)
     data["name"] = "test-cell"
     data["stages"] = TEST_STAGES
     data["jobs"] = {"inbox_settle_s": 0.5, **jobs}
+    data["disable_plugins"] = ["tasks"]  # the test cell brings its own task templates
     if state_dir is not None:
         data["daemon"] = {"state_dir": str(state_dir)}
     path.write_text(yaml.safe_dump(data))

@@ -82,11 +82,21 @@ def test_a_component_not_implementing_its_protocol_is_refused(tmp_path: Path) ->
 
 
 def test_third_party_plugin_installed_through_an_entry_point(with_testcell: None) -> None:
-    plugins = Plugins()
+    plugins = Plugins(disabled=["tasks"])
     assert "testcell" in plugins.plugin_names()
+    assert "tasks" not in plugins.plugin_names()
     assert "test_one" in plugins.components("detector")
     assert plugins.components("detector")["test_one"].plugin == "testcell"
     assert sorted(plugins.task_templates()) == [1, 2, 3, 4, 5, 6]
+
+
+def test_a_cell_can_disable_an_installed_plugin(with_testcell: None, tmp_path: Path) -> None:
+    cell = load_cell_config(write_test_config(tmp_path / "cell.yaml"))
+    assert cell.disable_plugins == ("tasks",)
+    assert "tasks" not in Plugins.for_cell(cell).plugin_names()
+    both = Plugins()
+    with pytest.raises(PluginError, match="two plugins register task 1"):
+        both.task_templates()
 
 
 def test_a_plugin_that_fails_to_import_is_named(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -17,7 +17,7 @@ from tests.support import write_job, write_test_config
 
 def make_runner(tmp_path: Path, **jobs: object) -> JobRunner:
     cell = load_cell_config(write_test_config(tmp_path / "cell.yaml", **jobs))
-    plugins = Plugins()
+    plugins = Plugins.for_cell(cell)
     components = build_components(cell, plugins, tmp_path / "data")
     return JobRunner(cell, plugins, Journal(tmp_path / "journal.db"), JobStore(tmp_path / "jobs"), components)
 

@@ -1,0 +1,129 @@
+"""Reading a demonstration: which objects moved, where to, and grounding them in the scene.
+
+All comparisons are in the robot base frame (demo key frames and the scene are seen by
+the same calibrated camera), on the table plane: demo frames carry no depth.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mlmd.components import NeedsOperator, StageError
+from mlmd.goals import point_in_polygon, target_region
+from mlmd.model import Category, DetectedObject, DetectedScene, KeyFrame
+
+#: An object whose centre shifts more than this between two key frames has moved (m).
+MOVE_THRESHOLD = 0.015
+#: Two candidates whose appearance scores differ by less than this are equally likely.
+AMBIGUITY_MARGIN = 0.05
+
+
+def xy(obj: DetectedObject) -> np.ndarray:
+    return np.asarray(obj.position[:2], dtype=float)
+
+
+@dataclass(frozen=True)
+class Moved:
+    """An object seen at ``before`` in one key frame and at ``after`` in a later one."""
+
+    before: DetectedObject
+    after: DetectedObject
+
+    @property
+    def shift(self) -> float:
+        return float(np.linalg.norm(xy(self.after) - xy(self.before)))
+
+
+def match(
+    a: Sequence[DetectedObject], b: Sequence[DetectedObject]
+) -> list[tuple[DetectedObject, DetectedObject]]:
+    """Pair the objects of two views, class by class, nearest first.
+
+    Identical objects are interchangeable, so pairing the nearest of a class is as good as
+    knowing which was which. Objects without a partner are left out.
+    """
+    pairs = []
+    for cls in sorted({o.class_name for o in a} & {o.class_name for o in b}):
+        left = [o for o in a if o.class_name == cls]
+        right = [o for o in b if o.class_name == cls]
+        costs = sorted(
+            (float(np.linalg.norm(xy(p) - xy(q))), i, j)
+            for i, p in enumerate(left)
+            for j, q in enumerate(right)
+        )
+        used_i, used_j = set(), set()
+        for _, i, j in costs:
+            if i not in used_i and j not in used_j:
+                pairs.append((left[i], right[j]))
+                used_i.add(i)
+                used_j.add(j)
+    return pairs
+
+
+def moved_between(a: KeyFrame, b: KeyFrame, category: Category = Category.DRAGGED) -> list[Moved]:
+    """Objects of ``category`` that moved from key frame ``a`` to key frame ``b``."""
+    pairs = match(
+        [o for o in a.objects if o.category == category], [o for o in b.objects if o.category == category]
+    )
+    return [Moved(p, q) for p, q in pairs if float(np.linalg.norm(xy(p) - xy(q))) > MOVE_THRESHOLD]
+
+
+def container_holding(obj: DetectedObject, objects: Sequence[DetectedObject]) -> DetectedObject | None:
+    """The base object whose floor holds ``obj``'s centre, if any."""
+    for other in objects:
+        if other.category != Category.BASE or other is obj:
+            continue
+        region = target_region(other.class_name, other.position[0], other.position[1], other.yaw)
+        if point_in_polygon(obj.position[:2], region):
+            return other
+    return None
+
+
+def appearance(a: DetectedObject, b: DetectedObject) -> float:
+    """Similarity of two crops in [0, 1]: colour histograms (hue-saturation), compared."""
+    import cv2
+
+    def hist(crop: np.ndarray) -> np.ndarray:
+        if crop is None or crop.size == 0:
+            return np.zeros((16 * 8,), np.float32)
+        hsv = cv2.cvtColor(np.ascontiguousarray(crop), cv2.COLOR_RGB2HSV)
+        h = cv2.calcHist([hsv], [0, 1], None, [16, 8], [0, 180, 0, 256]).flatten()
+        return h / (h.sum() + 1e-9)
+
+    return float(cv2.compareHist(hist(a.crop), hist(b.crop), cv2.HISTCMP_INTERSECT))
+
+
+def ground(obj: DetectedObject, scene: DetectedScene, role: str, exclude: Sequence[int] = ()) -> int:
+    """The index of the scene object that ``obj`` (seen in the demo) is: same class, then
+    the closest appearance. Raises when there is none, or when two are equally likely."""
+    candidates = [
+        i for i, o in enumerate(scene.objects) if o.class_name == obj.class_name and i not in exclude
+    ]
+    if not candidates:
+        seen = ", ".join(sorted({o.class_name for o in scene.objects})) or "nothing"
+        raise StageError(
+            f"the {role} of the demo, a {obj.class_name}, is not in the scene (the scene has {seen})"
+        )
+    if len(candidates) == 1:
+        return candidates[0]
+    scores = sorted(((appearance(obj, scene.objects[i]), i) for i in candidates), reverse=True)
+    if scores[0][0] - scores[1][0] < AMBIGUITY_MARGIN:
+        raise NeedsOperator(
+            f"the {role} ({obj.class_name}) matches {len(candidates)} objects of the scene equally well; "
+            "which one is meant?"
+        )
+    return scores[0][1]
+
+
+def one_moved(observed_from: KeyFrame, observed_to: KeyFrame, task_name: str) -> Moved:
+    """The single dragged object a one-object task moved; a clear error otherwise."""
+    moved = moved_between(observed_from, observed_to)
+    if len(moved) != 1:
+        what = ", ".join(m.before.class_name for m in moved) or "none"
+        raise StageError(
+            f"{task_name}: the demo should move exactly one object, it moved {len(moved)} ({what})"
+        )
+    return moved[0]
