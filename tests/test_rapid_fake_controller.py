@@ -3,6 +3,7 @@ it refuses what a real controller refuses and stops when it loses the PC."""
 
 from __future__ import annotations
 
+import re
 import socket
 import struct
 import time
@@ -213,3 +214,39 @@ def test_faults_parse_and_name_a_bad_entry():
     ):
         with pytest.raises(ValueError, match=words):
             Faults.parse(bad)
+
+
+# the registered command run as `mlmd fake-controller` runs it, but without building the
+# whole CLI, so that this test does not depend on every other plugin's commands
+COMMAND = """
+import argparse, sys
+import mlmd_plugins.rapid as rapid
+from mlmd.plugins import Plugins
+(cmd,) = [c for c in Plugins([rapid], entry_points=False).commands() if c.path == ("fake-controller",)]
+parser = argparse.ArgumentParser(prog="mlmd fake-controller")
+cmd.setup(parser)
+sys.exit(cmd.run(parser.parse_args(sys.argv[1:])))
+"""
+
+
+def test_mlmd_fake_controller_runs_standalone():
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-c", COMMAND]
+    proc = subprocess.Popen(
+        [*args, "--port", "0", "--time-scale", "0.1", "--queue", "3"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = proc.stdout.readline()
+        port = int(re.search(r"127\.0\.0\.1:(\d+)", line).group(1))
+        _raw, ack = hello(port)
+        assert isinstance(ack, HelloAck) and ack.capacity == 3
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    bad = subprocess.run([*args, "--faults", "explode"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "unknown fault 'explode'" in bad.stderr
