@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mlmd_plugins.drake.planner import DrakePlanner
+from mlmd_plugins.drake.planner import DESCENT_TOLERANCE_M, DrakePlanner
 from mlmd_plugins.drake.robot import joint_limits, speed_limits
 from mlmd_plugins.drake.scenes import (
     default_cell,
@@ -194,4 +194,5 @@ def test_descents_are_vertical_lines_within_tolerance(planner, cell):
         else:
             continue
         stray = np.linalg.norm(move.tcp_positions[:, :2] - target[:2], axis=1)
-        assert np.max(stray) < 0.003, f"{move.phase} strays {np.max(stray) * 1e3:.1f} mm"
+        assert np.max(stray) < DESCENT_TOLERANCE_M + 5e-4, f"{move.phase} strays {np.max(stray) * 1e3:.1f} mm"
+        assert np.max(stray[[0, -1]]) < 1e-3  # exact at the ends

@@ -59,18 +59,19 @@ def benchmark(scenes: int, dragged: int, containers: int, seed: int, config: Pat
     for k in range(scenes):
         scene = random_scene(cell, rng, dragged=dragged, containers=containers)
         actions = into_containers(scene)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             plan = planner.plan(actions, scene)
         except StageError as exc:
             failures.append({"scene": k, "reason": str(exc)})
             continue
-        elapsed = time.perf_counter() - t0
+        elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
         jobs.append(
             {
                 "scene": k,
                 "steps": len(actions.steps),
                 "plan_s": elapsed,
+                "plan_cpu_s": cpu,  # this process's CPU time: less sensitive to a busy machine
                 "per_step_s": elapsed / len(actions.steps),
                 "trajectory_s": plan.duration,
                 "min_clearance_m": plan.checks["min_clearance_m"],
@@ -107,6 +108,8 @@ def benchmark(scenes: int, dragged: int, containers: int, seed: int, config: Pat
         },
         "plan_per_job_s": _stats([j["plan_s"] for j in jobs]),
         "plan_per_step_s": _stats([j["per_step_s"] for j in jobs]),
+        "plan_cpu_per_job_s": _stats([j["plan_cpu_s"] for j in jobs]),
+        "load_average": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
         "trajectory_per_job_s": _stats([j["trajectory_s"] for j in jobs]),
         "trajectory_per_step_s": _stats([j["trajectory_s"] / j["steps"] for j in jobs]),
         "min_clearance_m": min((j["min_clearance_m"] for j in jobs), default=None),
@@ -133,10 +136,17 @@ def run(args) -> int:
             f"IK: {ik['targets']} targets, success {100 * ik['success_rate']:.1f}%, "
             f"median {ms(t['median'])} per target, {ms(ik['time_per_program_s'])} per solve"
         )
-    for key, label in (("plan_per_job_s", "plan per job"), ("plan_per_step_s", "plan per step")):
+    rows = (
+        ("plan_per_job_s", "plan per job"),
+        ("plan_per_step_s", "plan per step"),
+        ("plan_cpu_per_job_s", "plan per job, CPU time"),
+    )
+    for key, label in rows:
         if result[key]:
             s = result[key]
             print(f"{label}: median {ms(s['median'])}, p90 {ms(s['p90'])}, max {ms(s['max'])}")
+    if result["load_average"] is not None:
+        print(f"load average (1 min) at the end: {result['load_average']:.2f}")
     if result["trajectory_per_step_s"]:
         print(f"trajectory per step: median {result['trajectory_per_step_s']['median']:.2f} s")
     for failure in result["failures"][:5]:

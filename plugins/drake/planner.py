@@ -42,7 +42,9 @@ from mlmd.shapes import shape_of
 #: the carried part's collision bottom sits this far above its real bottom.
 CARRY_MARGIN_M = 0.008
 #: a straight descent may stray this far from the vertical line before it is split.
-DESCENT_TOLERANCE_M = 0.002
+#: A joint-space line over the 8 cm approach strays 2-3 mm at its middle and not at its
+#: ends; splitting costs an IK solve and a stop mid-descent, so only worse is split.
+DESCENT_TOLERANCE_M = 0.004
 
 
 @dataclass(frozen=True)
