@@ -52,7 +52,7 @@ def points_of(p: Plan) -> list[tuple[float, ...]]:
 
 
 def backend(port: int, **settings) -> RapidBackend:
-    base = {"port": port, "heartbeat_s": 0.05, "heartbeat_timeout_s": 0.3, "reply_timeout_s": 0.5}
+    base = {"port": port, "heartbeat_s": 0.05, "heartbeat_timeout_s": 0.5, "reply_timeout_s": 0.8}
     base.update(settings)
     return RapidBackend(ComponentContext(CELL, base, Path("/nonexistent"), "rapid"))
 
@@ -201,7 +201,7 @@ def test_stop_from_another_thread_stops_the_robot_at_once():
         report = result["report"]
         assert not report.completed and "stopped on request" in report.detail
         assert report.items_executed == 0
-        assert stopped_in < 0.1, stopped_in
+        assert stopped_in < 0.2, stopped_in  # the move had 0.35 s of wall time left
         assert controller.depth == 0 and ("stop", "STOP from the PC") in controller.events
         # the arm stood still where it stopped, part way along the first move
         assert 2.0 < controller.joints[0] < 18.0

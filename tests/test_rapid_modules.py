@@ -5,17 +5,17 @@ and one identical shared-queue declaration in both tasks."""
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
 from mlmd_plugins.rapid import protocol
 from mlmd_plugins.rapid.fake_controller import FakeConfig
+from mlmd_plugins.rapid.rapid import module_paths
 
 from mlmd.config import IRB120_LIMITS_DEG, IRB120_SPEEDS_DEG_S
 
-RAPID = Path(__file__).resolve().parents[1] / "plugins" / "rapid" / "rapid"
-COMM = (RAPID / "MlmdComm.mod").read_text()
-MOTION = (RAPID / "MlmdMotion.mod").read_text()
+COMM_PATH, MOTION_PATH = module_paths()
+COMM = COMM_PATH.read_text()
+MOTION = MOTION_PATH.read_text()
 
 
 def consts(text: str) -> dict[str, str]:
