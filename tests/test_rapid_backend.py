@@ -136,11 +136,24 @@ def test_a_full_queue_is_never_overfilled():
 @pytest.mark.parametrize("after", [3, 12, 23])
 def test_a_dropped_link_resumes_without_running_anything_twice(after):
     p = plan()
-    with running_fake_controller(fake(time_scale=0.1, drop_after=after)) as controller:
+    done_at_drop = []
+    # a short queue, so that the drop comes with motions executed, one running and some queued
+    with running_fake_controller(fake(time_scale=0.1, drop_after=after, capacity=4)) as controller:
+        original = controller._on_motion
+
+        def spy(msg, link):
+            if controller._received + 1 == after:
+                done_at_drop.append(len(controller.executed))
+            original(msg, link)
+
+        controller._on_motion = spy
         report = backend(controller.port).execute(p, None)
         assert report.completed, report.detail
         assert "1 reconnect(s)" in report.detail
         assert ("link lost", "connection dropped (injected)") in controller.events
+        # with 4 queued, at least after - 5 had run when the link went (none for the early drop)
+        assert done_at_drop[0] >= max(0, after - 5)
+        assert controller.aborted  # the running motion was cut short, and ran again after
         assert_ran_exactly_once(controller, p)
 
 
