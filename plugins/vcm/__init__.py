@@ -1,1 +1,133 @@
-"""The demo classifier: a TimeSformer trained here (the paper's VCM, issue 4)."""
+"""The demo classifier: a TimeSformer trained here (the paper's VCM, issue 4).
+
+Registers the ``vcm`` classifier and the ``mlmd train vcm`` and ``mlmd bench vcm``
+commands. torch and OpenCV are imported inside factories and commands only, so that
+``mlmd --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from mlmd import hookimpl
+
+
+def _classifier(context):
+    from .classifier import make_classifier
+
+    return make_classifier(context)
+
+
+@hookimpl
+def register_classifiers(register):
+    register("vcm", _classifier)
+
+
+# --------------------------------------------------------------------------- mlmd train vcm
+
+
+def setup_train(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``mlmd train vcm``."""
+    parser.add_argument("data", type=Path, help="dataset: <data>/<video_type>/<name>.mp4 (+ manifest.csv)")
+    parser.add_argument("--out", type=Path, required=True, help="run folder: checkpoints, metrics, vcm.pt")
+    parser.add_argument("--per-type", type=int, default=None, help="use at most N videos of each type")
+    parser.add_argument("--val-fraction", type=float, default=0.2)
+    parser.add_argument("--epochs", type=int, default=60)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--lr", type=float, default=5e-4)
+    parser.add_argument("--patience", type=int, default=15, help="early stopping: epochs without improvement")
+    parser.add_argument("--frames", type=int, default=8)
+    parser.add_argument("--size", type=int, default=112, help="letterboxed frame side (multiple of 16)")
+    parser.add_argument("--dim", type=int, default=192)
+    parser.add_argument("--depth", type=int, default=4)
+    parser.add_argument("--heads", type=int, default=3)
+    parser.add_argument("--normalisation", choices=("clip", "fixed"), default="clip")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--restart", action="store_true", help="ignore an existing last.pt in --out")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def settings_from_args(args: argparse.Namespace):
+    from .model import VcmConfig
+    from .train import TrainSettings
+
+    model = VcmConfig(
+        frames=args.frames, image_size=args.size, dim=args.dim, depth=args.depth, heads=args.heads
+    )
+    return TrainSettings(
+        model=model,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        patience=args.patience,
+        val_fraction=args.val_fraction,
+        seed=args.seed,
+        threads=args.threads,
+        normalisation=args.normalisation,
+    )
+
+
+def training_items(data: Path, per_type: int | None, val_fraction: float, seed: int):
+    """The (train, validation) videos of a dataset: manifest ``test`` rows held out,
+    optionally subsampled, then split by type and lighting."""
+    from .dataset import scan, split, subsample
+
+    items = [it for it in scan(data) if it.split != "test"]
+    if per_type is not None:
+        items = subsample(items, per_type, seed)
+    return split(items, val_fraction, seed)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from mlmd.components import StageError
+
+    from .train import train
+
+    try:
+        settings = settings_from_args(args)
+        tr, val = training_items(args.data, args.per_type, args.val_fraction, args.seed)
+        command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:])
+        metrics = train(
+            tr, val, settings, args.out, resume=not args.restart, progress=not args.quiet, command=command
+        )
+    except (StageError, ValueError) as exc:
+        print(f"mlmd train vcm: {exc}", file=sys.stderr)
+        return 2
+    acc = metrics.get("validation", {}).get("accuracy", float("nan"))
+    print(
+        f"trained on {len(tr)} videos, validated on {len(val)}: accuracy {acc:.3f}, "
+        f"temperature {metrics['temperature']:.2f}; weights {args.out / 'vcm.pt'}"
+    )
+    return 0
+
+
+# --------------------------------------------------------------------------- mlmd bench vcm
+
+
+def _setup_bench(parser: argparse.ArgumentParser) -> None:
+    from .bench import setup_bench
+
+    setup_bench(parser)
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    from .bench import run_bench
+
+    return run_bench(args)
+
+
+@hookimpl
+def register_commands(register):
+    register(
+        ("train", "vcm"), "train the demo classifier on a folder-per-class dataset", setup_train, run_train
+    )
+    register(
+        ("bench", "vcm"),
+        "accuracy, calibration, size and latency of the demo classifier",
+        _setup_bench,
+        _run_bench,
+    )

@@ -1,0 +1,243 @@
+"""``mlmd bench vcm``: accuracy, calibration, size and latency of the demo classifier.
+
+Two training regimes as in paper 4.4: 10 videos per type (MLM(S)) and 40 per type
+(MLM(N)), each trained here from scratch unless weights are given, then tested on a
+held-out folder-per-class set (every video of it, bright and dim reported apart).
+Latency is decode plus inference of one ~5 s demo, the median of ``--runs`` runs after
+warm-up, on ``--threads`` threads. torch is imported inside the functions so that
+building the CLI stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+PAPER = {"parameters": 121.4e6, "flops": 590e9, "latency_ms": [352.2, 643.4], "gpu": "NVIDIA 3060Ti"}
+REGIMES = {"S": 10, "N": 40}
+
+
+def setup_bench(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``mlmd bench vcm``."""
+    parser.add_argument("--test", type=Path, required=True, help="held-out folder-per-class test set")
+    parser.add_argument("--train", type=Path, default=None, help="training set to train the regimes from")
+    parser.add_argument(
+        "--out", type=Path, default=Path("vcm_bench"), help="run folders of the trained regimes"
+    )
+    parser.add_argument("--weights-s", type=Path, default=None, help="use these weights for 10 per type")
+    parser.add_argument("--weights-n", type=Path, default=None, help="use these weights for 40 per type")
+    parser.add_argument("--regimes", default="S,N", help="which regimes: S, N or S,N")
+    parser.add_argument("--epochs", type=int, default=60)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--runs", type=int, default=20, help="latency runs after warm-up")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--latency-video", type=Path, default=None, help="default: the test video nearest 5 s"
+    )
+    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    parser.add_argument("--quiet", action="store_true")
+
+
+def machine() -> dict:
+    """What the numbers were measured on."""
+    import torch
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "load_average": list(os.getloadavg()),
+    }
+
+
+def evaluate(classifier, items, progress: bool = True) -> dict:
+    """Classify every test video through the deployed path (decode + inference)."""
+    import numpy as np
+    import torch
+
+    from mlmd.model import VIDEO_TYPES
+
+    from .train import evaluation
+
+    logits_like, labels, lighting = [], [], []
+    for k, it in enumerate(items):
+        probs = classifier.probabilities(it.path)
+        # log of the calibrated probabilities: evaluation() re-applies T = 1 to them
+        logits_like.append([np.log(max(probs[v], 1e-12)) for v in VIDEO_TYPES])
+        labels.append(it.label)
+        lighting.append(it.lighting)
+        if progress:
+            sys.stderr.write(f"\rtest {k + 1}/{len(items)}")
+            sys.stderr.flush()
+    if progress:
+        sys.stderr.write("\n")
+    res = evaluation(torch.tensor(logits_like), np.array(labels), 1.0, lighting)
+    for cond in sorted(set(lighting)):
+        m = np.array(lighting) == cond
+        pred = np.array(logits_like).argmax(1)
+        from .report import per_class_recall
+
+        res[f"recall_{cond}"] = per_class_recall(np.array(labels)[m], pred[m], VIDEO_TYPES)
+        res[f"videos_{cond}"] = int(m.sum())
+    # ECE and NLL here are of the calibrated probabilities (the *_calibrated keys repeat them)
+    return res
+
+
+def latency(classifier, video: Path, runs: int) -> dict:
+    """Median decode+inference time of one demo, and the two parts apart."""
+    import torch
+
+    from .video import normalise, probe, read_frames, sample_indices
+
+    loaded = classifier.loaded
+    count, fps = probe(video)
+    for _ in range(3):
+        classifier.probabilities(video)
+    total, decode, infer = [], [], []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        classifier.probabilities(video)
+        total.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        clip = read_frames(video, sample_indices(count, loaded.config.frames), loaded.config.image_size)
+        x = torch.from_numpy(normalise(clip, loaded.normalisation)).unsqueeze(0)
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            loaded.model(x)
+        t2 = time.perf_counter()
+        decode.append(t1 - t0)
+        infer.append(t2 - t1)
+    ms = lambda xs: round(1000 * statistics.median(xs), 1)  # noqa: E731
+    return {
+        "video": str(video),
+        "duration_s": round(count / fps, 2) if fps else None,
+        "frames": count,
+        "runs": runs,
+        "median_ms": ms(total),
+        "p90_ms": round(1000 * sorted(total)[int(0.9 * (len(total) - 1))], 1),
+        "decode_median_ms": ms(decode),
+        "inference_median_ms": ms(infer),
+    }
+
+
+def _nearest_5s(items) -> Path:
+    from .video import probe
+
+    best, gap = None, None
+    for it in items[:60]:
+        count, fps = probe(it.path)
+        if fps > 0 and (gap is None or abs(count / fps - 5.0) < gap):
+            best, gap = it.path, abs(count / fps - 5.0)
+    if best is None:
+        raise ValueError("no test video with a frame rate for the latency run")
+    return best
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    from mlmd.components import StageError
+
+    from . import training_items
+    from .classifier import VcmClassifier
+    from .dataset import scan
+    from .model import TimeSformer, count_flops, count_parameters
+    from .train import TrainSettings, train
+
+    try:
+        test_items = scan(args.test)
+        regimes = [r.strip().upper() for r in args.regimes.split(",") if r.strip()]
+        bad = [r for r in regimes if r not in REGIMES]
+        if bad:
+            raise ValueError(f"--regimes: unknown {bad}; expected S and/or N")
+        report: dict = {
+            "machine": machine(),
+            "threads": args.threads,
+            "test_set": {"root": str(args.test), "videos": len(test_items)},
+            "paper": PAPER,
+            "regimes": {},
+        }
+        if len(test_items) < 300:
+            print(f"mlmd bench vcm: warning: {len(test_items)} test videos, fewer than 300", file=sys.stderr)
+        last_classifier = None
+        for r in regimes:
+            weights = getattr(args, f"weights_{r.lower()}")
+            entry: dict = {"videos_per_type": REGIMES[r]}
+            if weights is None:
+                if args.train is None:
+                    raise ValueError(f"regime {r}: give --weights-{r.lower()} or a --train dataset")
+                settings = TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads)
+                tr, val = training_items(args.train, REGIMES[r], settings.val_fraction, args.seed)
+                run = args.out / r
+                metrics = train(tr, val, settings, run, progress=not args.quiet)
+                weights = run / "vcm.pt"
+                entry["training"] = {
+                    k: metrics[k] for k in ("data", "epochs_run", "best_epoch", "stopped_by")
+                }
+                entry["training"]["validation_accuracy"] = metrics.get("validation", {}).get("accuracy")
+            clf = VcmClassifier({"weights": str(weights), "threads": args.threads})
+            clf.configure()
+            entry["weights"] = str(weights)
+            entry["temperature"] = clf.loaded.temperature
+            entry["test"] = evaluate(clf, test_items, progress=not args.quiet)
+            report["regimes"][r] = entry
+            last_classifier = clf
+        if last_classifier is not None:
+            cfg = last_classifier.loaded.config
+            report["model"] = {
+                "config": cfg.to_dict(),
+                "parameters": count_parameters(TimeSformer(cfg)),
+                "flops": count_flops(cfg),
+            }
+            video = args.latency_video or _nearest_5s(test_items)
+            report["latency"] = latency(last_classifier, video, args.runs)
+    except (StageError, ValueError) as exc:
+        print(f"mlmd bench vcm: {exc}", file=sys.stderr)
+        return 2
+    print(format_report(report))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2))
+    return 0
+
+
+def format_report(report: dict) -> str:
+    """The report as a few readable lines."""
+    mach = report["machine"]
+    lines = [f"machine: {mach['cpu']}, {mach['cores']} cores, {report['threads']} threads"]
+    lines.append(f"test set: {report['test_set']['videos']} videos in {report['test_set']['root']}")
+    for r, e in report["regimes"].items():
+        t = e["test"]
+        by_light = ", ".join(f"{k[9:]} {v:.1%}" for k, v in t.items() if k.startswith("accuracy_"))
+        head = f"MLM({r}) {e['videos_per_type']}/type: accuracy {t['accuracy']:.1%}"
+        lines.append(f"{head} ({by_light}), ECE {t['ece']:.3f}")
+        lines.append(
+            "  recall: " + ", ".join(f"{k} {v:.0%}" for k, v in t["recall"].items() if v is not None)
+        )
+    if "model" in report:
+        m = report["model"]
+        lines.append(
+            f"model: {m['parameters'] / 1e6:.2f} M parameters, {m['flops'] / 1e9:.2f} GFLOPs "
+            f"(paper: {PAPER['parameters'] / 1e6:.1f} M, {PAPER['flops'] / 1e9:.0f} GFLOPs)"
+        )
+    if "latency" in report:
+        lt = report["latency"]
+        lines.append(
+            f"latency: {lt['median_ms']} ms median (decode {lt['decode_median_ms']}, inference "
+            f"{lt['inference_median_ms']}) for a {lt['duration_s']} s demo, {lt['runs']} runs"
+        )
+    return "\n".join(lines)

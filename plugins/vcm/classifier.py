@@ -1,0 +1,136 @@
+"""The ``vcm`` demo classifier: a trained TimeSformer file -> calibrated task labels.
+
+Settings (cell config ``stages.classifier.settings``):
+
+* ``weights``: path of a ``vcm.pt`` written by ``mlmd train vcm`` (default: the shipped file)
+* ``threads``: torch intra-op threads (default 2)
+
+Tasks 1 and 3 share the ``simple_manipulation`` video type; the job decides: novel
+nouns given -> task 3, else task 1. Whether a label is confident enough is the runner's
+call (``jobs.min_task_confidence``); this returns the honest, temperature-scaled
+probabilities of all five video types.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from mlmd.components import Component, ComponentContext, StageError
+from mlmd.config import ConfigError
+from mlmd.model import TASKS, VIDEO_TYPES, Demo, JobRequest, TaskLabel
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "vcm.pt"
+
+
+def task_of(video_type: str, job: JobRequest) -> int:
+    """The task a video type stands for in this job (nouns turn task 1 into task 3)."""
+    if video_type == "simple_manipulation":
+        return 3 if job.nouns else 1
+    for task, name in TASKS.items():
+        if name == video_type:
+            return task
+    raise StageError(f"unknown video type {video_type!r}; expected one of {', '.join(VIDEO_TYPES)}")
+
+
+@dataclass
+class LoadedModel:
+    """A classifier file in memory."""
+
+    model: object
+    config: object
+    classes: tuple[str, ...]
+    temperature: float
+    normalisation: str
+
+
+def load_weights(path: Path) -> LoadedModel:
+    """Read a ``vcm.pt``; ConfigError (naming the file) when it is not one."""
+    import torch
+
+    from .model import TimeSformer, VcmConfig
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(path, "stages.classifier.settings.weights", "weights file not found")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+        cfg = VcmConfig.from_dict(data["config"])
+        model = TimeSformer(cfg)
+        model.load_state_dict(data["state_dict"])
+    except Exception as exc:
+        raise ConfigError(
+            path,
+            "stages.classifier.settings.weights",
+            f"not a VCM weights file written by 'mlmd train vcm' ({exc})",
+        ) from exc
+    classes = tuple(data["classes"])
+    unknown = [c for c in classes if c not in VIDEO_TYPES]
+    if unknown or len(classes) != cfg.num_classes:
+        raise ConfigError(
+            path, "stages.classifier.settings.weights", f"classes {classes} are not video types"
+        )
+    model.eval()
+    return LoadedModel(
+        model, cfg, classes, float(data.get("temperature", 1.0)), str(data.get("normalisation", "clip"))
+    )
+
+
+class VcmClassifier(Component):
+    """TimeSformer demo classifier (the paper's VCM)."""
+
+    def __init__(self, settings: Mapping[str, object]) -> None:
+        self.weights = Path(str(settings.get("weights") or DEFAULT_WEIGHTS)).expanduser()
+        threads = settings.get("threads", 2)
+        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+            raise ConfigError(
+                None, "stages.classifier.settings.threads", f"expected a positive integer, got {threads!r}"
+            )
+        unknown = set(settings) - {"weights", "threads"}
+        if unknown:
+            raise ConfigError(
+                None,
+                "stages.classifier.settings",
+                f"unknown settings {sorted(unknown)}; expected weights, threads",
+            )
+        self.threads = threads
+        self.loaded: LoadedModel | None = None
+
+    def configure(self) -> None:
+        import torch
+
+        torch.set_num_threads(self.threads)
+        self.loaded = load_weights(self.weights)
+
+    def probabilities(self, video: Path, frame_count: int | None = None) -> dict[str, float]:
+        """Calibrated probability of each of the five video types for one video."""
+        import torch
+
+        from .video import normalise, probe, read_frames, sample_indices
+
+        if self.loaded is None:
+            self.configure()
+        assert self.loaded is not None
+        cfg = self.loaded.config
+        count = frame_count if frame_count and frame_count > 0 else probe(video)[0]
+        if count <= 0:
+            raise StageError(f"{video}: reports no frames")
+        clip = read_frames(video, sample_indices(count, cfg.frames), cfg.image_size)
+        x = torch.from_numpy(normalise(clip, self.loaded.normalisation)).unsqueeze(0)
+        with torch.inference_mode():
+            logits = self.loaded.model(x)[0]
+        p = torch.softmax(logits / self.loaded.temperature, dim=0).double().numpy()
+        probs = {vt: 0.0 for vt in VIDEO_TYPES}
+        for name, value in zip(self.loaded.classes, p, strict=True):
+            probs[name] = float(value)
+        return probs
+
+    def classify(self, demo: Demo, job: JobRequest) -> TaskLabel:
+        probs = self.probabilities(demo.video, demo.frame_count)
+        video_type = max(probs, key=probs.__getitem__)
+        return TaskLabel(task=task_of(video_type, job), video_type=video_type, probabilities=probs)
+
+
+def make_classifier(context: ComponentContext) -> VcmClassifier:
+    return VcmClassifier(context.settings)

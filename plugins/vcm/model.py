@@ -1,0 +1,241 @@
+"""A small TimeSformer with divided space-time attention (paper eq. 1; Bertasius et al.).
+
+Each block follows facebookresearch/TimeSformer's order: temporal attention over the
+same patch in every frame (its output projection ``temporal_fc`` starts at zero, so a
+fresh block is a pure spatial ViT block), then spatial attention over the patches of one
+frame plus the CLS token, then the MLP. The CLS token joins every frame's spatial
+attention and its per-frame results are averaged back into one token.
+
+Tokens are kept as (batch, frames, patches, dim) rather than a flat sequence, which makes
+the temporal/spatial regrouping two permutes. Space and time embeddings are learned and
+interpolated when a clip has a different frame count or size than the model was built for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class VcmConfig:
+    """The shape of the network. ``image_size`` is the square letterboxed frame side."""
+
+    num_classes: int = 5
+    frames: int = 8
+    image_size: int = 112
+    patch: int = 16
+    dim: int = 192
+    depth: int = 4
+    heads: int = 3
+    mlp_ratio: float = 4.0
+    dropout: float = 0.1
+    drop_path: float = 0.1
+
+    @property
+    def grid(self) -> int:
+        return self.image_size // self.patch
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(data: dict) -> VcmConfig:
+        known = {k: data[k] for k in VcmConfig.__dataclass_fields__ if k in data}
+        return VcmConfig(**known)
+
+
+class Attention(nn.Module):
+    """Multi-head self-attention: softmax(q k^T / sqrt(D_h)) v over the given token axis."""
+
+    def __init__(self, dim: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"dim {dim} is not divisible by heads {heads}")
+        self.heads = heads
+        self.qkv = nn.Linear(dim, dim * 3)
+        self.proj = nn.Linear(dim, dim)
+        self.dropout = dropout
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, n, d = x.shape
+        qkv = self.qkv(x).reshape(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        q, k, v = qkv[0], qkv[1], qkv[2]
+        p = self.dropout if self.training else 0.0
+        out = F.scaled_dot_product_attention(q, k, v, dropout_p=p)
+        return self.proj(out.transpose(1, 2).reshape(b, n, d))
+
+
+class DropPath(nn.Module):
+    """Stochastic depth: drop a whole residual branch per sample while training."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        keep = torch.rand((x.shape[0],) + (1,) * (x.ndim - 1), device=x.device) >= self.p
+        return x * keep / (1.0 - self.p)
+
+
+class DividedBlock(nn.Module):
+    """One encoder block: temporal attention, spatial attention, MLP, each residual."""
+
+    def __init__(self, cfg: VcmConfig, drop_path: float) -> None:
+        super().__init__()
+        d = cfg.dim
+        self.temporal_norm = nn.LayerNorm(d)
+        self.temporal_attn = Attention(d, cfg.heads, cfg.dropout)
+        self.temporal_fc = nn.Linear(d, d)
+        nn.init.zeros_(self.temporal_fc.weight)
+        nn.init.zeros_(self.temporal_fc.bias)
+        self.norm1 = nn.LayerNorm(d)
+        self.attn = Attention(d, cfg.heads, cfg.dropout)
+        self.norm2 = nn.LayerNorm(d)
+        hidden = int(d * cfg.mlp_ratio)
+        self.mlp = nn.Sequential(
+            nn.Linear(d, hidden),
+            nn.GELU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(hidden, d),
+            nn.Dropout(cfg.dropout),
+        )
+        self.drop_path = DropPath(drop_path)
+
+    def forward(self, cls: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``cls`` (B, 1, D), ``x`` (B, T, N, D) -> the same shapes."""
+        b, t, n, d = x.shape
+        # temporal: each patch position attends over the frames
+        xt = x.permute(0, 2, 1, 3).reshape(b * n, t, d)
+        res = self.temporal_attn(self.temporal_norm(xt)).reshape(b, n, t, d).permute(0, 2, 1, 3)
+        x = x + self.drop_path(self.temporal_fc(res))
+        # spatial: each frame's patches attend to each other and to the CLS token
+        xs = torch.cat([cls.repeat_interleave(t, dim=0), x.reshape(b * t, n, d)], dim=1)
+        res = self.drop_path(self.attn(self.norm1(xs)))
+        cls = cls + res[:, :1].reshape(b, t, d).mean(dim=1, keepdim=True)
+        x = x + res[:, 1:].reshape(b, t, n, d)
+        # MLP on every token
+        cls = cls + self.drop_path(self.mlp(self.norm2(cls)))
+        x = x + self.drop_path(self.mlp(self.norm2(x)))
+        return cls, x
+
+
+class TimeSformer(nn.Module):
+    """Video (B, T, 3, H, W) float -> class logits (B, num_classes)."""
+
+    def __init__(self, cfg: VcmConfig) -> None:
+        super().__init__()
+        if cfg.image_size % cfg.patch:
+            raise ValueError(f"image_size {cfg.image_size} is not a multiple of patch {cfg.patch}")
+        self.cfg = cfg
+        self.patch_embed = nn.Conv2d(3, cfg.dim, kernel_size=cfg.patch, stride=cfg.patch)
+        self.cls_token = nn.Parameter(torch.zeros(1, 1, cfg.dim))
+        # index 0 is the CLS token's position, the rest the patch grid in row order
+        self.pos_embed = nn.Parameter(torch.zeros(1, cfg.grid * cfg.grid + 1, cfg.dim))
+        self.time_embed = nn.Parameter(torch.zeros(1, cfg.frames, cfg.dim))
+        self.embed_drop = nn.Dropout(cfg.dropout)
+        rates = [cfg.drop_path * i / max(1, cfg.depth - 1) for i in range(cfg.depth)]
+        self.blocks = nn.ModuleList(DividedBlock(cfg, r) for r in rates)
+        self.norm = nn.LayerNorm(cfg.dim)
+        self.head = nn.Linear(cfg.dim, cfg.num_classes)
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        nn.init.trunc_normal_(self.pos_embed, std=0.02)
+        nn.init.trunc_normal_(self.time_embed, std=0.02)
+        nn.init.trunc_normal_(self.cls_token, std=0.02)
+        for name, m in self.named_modules():
+            if isinstance(m, nn.Linear) and not name.endswith("temporal_fc"):
+                nn.init.trunc_normal_(m.weight, std=0.02)
+                nn.init.zeros_(m.bias)
+            elif isinstance(m, nn.LayerNorm):
+                nn.init.ones_(m.weight)
+                nn.init.zeros_(m.bias)
+
+    def space_embedding(self, gh: int, gw: int) -> torch.Tensor:
+        """Position embeddings for a gh x gw patch grid (bicubic from the trained grid)."""
+        cls_pos, grid = self.pos_embed[:, :1], self.pos_embed[:, 1:]
+        g = self.cfg.grid
+        if (gh, gw) != (g, g):
+            grid = grid.reshape(1, g, g, -1).permute(0, 3, 1, 2)
+            grid = F.interpolate(grid, size=(gh, gw), mode="bicubic", align_corners=False)
+            grid = grid.permute(0, 2, 3, 1).reshape(1, gh * gw, -1)
+        return torch.cat([cls_pos, grid], dim=1)
+
+    def time_embedding(self, t: int) -> torch.Tensor:
+        """Time embeddings for ``t`` frames (linear from the trained frame count)."""
+        if t == self.cfg.frames:
+            return self.time_embed
+        te = F.interpolate(self.time_embed.transpose(1, 2), size=t, mode="linear", align_corners=False)
+        return te.transpose(1, 2)
+
+    def forward(self, video: torch.Tensor) -> torch.Tensor:
+        b, t, c, h, w = video.shape
+        p = self.cfg.patch
+        if h % p or w % p:
+            raise ValueError(f"frame size {h}x{w} is not a multiple of the patch size {p}")
+        x = self.patch_embed(video.reshape(b * t, c, h, w))  # (B*T, D, gh, gw)
+        gh, gw = x.shape[-2:]
+        x = x.flatten(2).transpose(1, 2)  # (B*T, N, D)
+        pos = self.space_embedding(gh, gw)
+        x = x + pos[:, 1:]
+        n, d = x.shape[1], x.shape[2]
+        x = x.reshape(b, t, n, d) + self.time_embedding(t).unsqueeze(2)
+        cls = self.cls_token.expand(b, -1, -1) + pos[:, :1]
+        x, cls = self.embed_drop(x), self.embed_drop(cls)
+        for block in self.blocks:
+            cls, x = block(cls, x)
+        return self.head(self.norm(cls[:, 0]))
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Every trainable parameter."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+def count_flops(cfg: VcmConfig, frames: int | None = None, image_size: int | None = None) -> int:
+    """Floating-point operations of one forward pass of one clip, counted by hand.
+
+    A multiply-add counts as 2 FLOPs. Counted: the patch embedding, every linear layer,
+    both attention matrix products (q k^T and attention x v) in temporal and spatial
+    attention, the softmax (about 5 per score: max, subtract, exp, sum, divide), the
+    layer norms (about 8 per element), GELU (about 8 per element), the residual adds and
+    the head. Ignored: dropout (off at inference) and reshapes.
+    """
+    t = frames or cfg.frames
+    side = image_size or cfg.image_size
+    g = side // cfg.patch
+    n, d, h = g * g, cfg.dim, int(cfg.dim * cfg.mlp_ratio)
+    tokens = t * n
+    flops = 2 * tokens * (3 * cfg.patch * cfg.patch) * d + tokens * d  # patch conv + bias
+    flops += 2 * tokens * d  # space and time embedding adds
+
+    def attention(groups: int, length: int) -> int:
+        # qkv and output projection, q k^T and attn v, softmax over the scores
+        linear = 2 * groups * length * d * (3 * d) + 2 * groups * length * d * d
+        products = 2 * (2 * groups * length * length * d)
+        softmax = 5 * groups * cfg.heads * length * length
+        return linear + products + softmax
+
+    per_block = 0
+    per_block += 8 * tokens * d + attention(n, t) + 2 * tokens * d * d + tokens * d  # temporal, fc, add
+    per_block += 8 * (tokens + t) * d + attention(t, n + 1) + (tokens + t) * d  # spatial, add
+    per_block += 8 * (tokens + 1) * d + 2 * (tokens + 1) * (2 * d * h) + 8 * (tokens + 1) * h  # MLP
+    per_block += (tokens + 1) * d  # MLP residual
+    flops += cfg.depth * per_block
+    flops += 8 * d + 2 * d * cfg.num_classes  # final norm and head on the CLS token
+    return int(flops)
+
+
+def describe(cfg: VcmConfig) -> str:
+    """One line for logs: size and cost of this configuration."""
+    params = count_parameters(TimeSformer(cfg))
+    return (
+        f"TimeSformer {cfg.frames}x{cfg.image_size}^2, patch {cfg.patch}, dim {cfg.dim}, depth {cfg.depth}, "
+        f"{cfg.heads} heads: {params / 1e6:.2f} M parameters, {count_flops(cfg) / 1e9:.2f} GFLOPs"
+    )

@@ -1,0 +1,361 @@
+"""Training the VCM on a folder-per-class dataset (paper Table II, on a 2-core CPU).
+
+One run lives in an output folder::
+
+    last.pt         model, optimiser, schedule, epoch, history, RNG: resumes a killed run
+    best.pt         the best model on validation so far
+    vcm.pt          the exported classifier (weights, config, temperature, classes)
+    metrics.json    settings, data sizes, history, validation metrics, calibration
+    confusion.png   the validation confusion matrix
+    cache/          decoded, downsampled clips (uint8 .npy)
+
+AdamW with linear warm-up and cosine decay per step, label smoothing, early stopping on
+validation accuracy (ties broken by validation loss), temperature scaling fitted on the
+validation logits after training.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mlmd.model import VIDEO_TYPES
+
+from .calibration import expected_calibration_error, fit_temperature
+from .dataset import (
+    CACHE_FACTOR,
+    Augment,
+    VideoItem,
+    augment_frames,
+    cached_clip,
+    eval_indices,
+    train_indices,
+)
+from .model import TimeSformer, VcmConfig, count_flops, count_parameters
+from .report import confusion_matrix, per_class_recall, write_confusion_png
+from .video import normalise
+
+WEIGHTS_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Everything that decides a training run besides the data."""
+
+    model: VcmConfig = field(default_factory=VcmConfig)
+    epochs: int = 60
+    batch_size: int = 8
+    lr: float = 5e-4  # the paper's initial learning rate
+    weight_decay: float = 0.05
+    warmup_epochs: int = 3
+    label_smoothing: float = 0.1
+    patience: int = 15
+    val_fraction: float = 0.2
+    seed: int = 0
+    threads: int = 2
+    normalisation: str = "clip"
+    augment: Augment = field(default_factory=Augment)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def lr_factor(step: int, total: int, warmup: int) -> float:
+    """Linear warm-up to 1 over ``warmup`` steps, then cosine decay to 0 at ``total``."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, total - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+class Clips:
+    """Cached clips of a list of videos, held in memory, with their labels."""
+
+    def __init__(self, items: Sequence[VideoItem], cfg: VcmConfig, cache_dir: Path, progress=None) -> None:
+        self.items = list(items)
+        self.labels = np.array([it.label for it in self.items], dtype=np.int64)
+        self.clips = []
+        for it in self.items:
+            self.clips.append(cached_clip(it.path, cfg.frames * CACHE_FACTOR, cfg.image_size, cache_dir))
+            if progress:
+                progress()
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def batch(
+        self, idx: Sequence[int], frames: int, norm: str, rng: np.random.Generator | None, aug: Augment
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Clips ``idx`` as a network batch: augmented when ``rng`` is given."""
+        xs = []
+        for i in idx:
+            clip = self.clips[i]
+            if rng is None:
+                x = clip[eval_indices(len(clip), frames)]
+            else:
+                x = augment_frames(clip[train_indices(len(clip), frames, rng, aug)], rng, aug)
+            xs.append(normalise(x, norm))
+        return torch.from_numpy(np.stack(xs)), torch.from_numpy(self.labels[list(idx)])
+
+
+class Bar:
+    """A one-line progress bar on stderr (a line per update when not a terminal)."""
+
+    def __init__(self, enabled: bool = True, stream=None) -> None:
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def show(self, label: str, done: int, total: int, extra: str = "") -> None:
+        if not self.enabled:
+            return
+        width = 24
+        filled = int(width * done / max(1, total))
+        text = f"{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {extra}"
+        if self.tty:
+            self.stream.write("\r" + text + ("\n" if done >= total else ""))
+        elif done >= total:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def predict_logits(
+    model: TimeSformer, clips: Clips, settings: TrainSettings, batch: int = 16
+) -> torch.Tensor:
+    """Validation logits (no augmentation, segment middles)."""
+    model.eval()
+    out = []
+    with torch.inference_mode():
+        for s in range(0, len(clips), batch):
+            idx = list(range(s, min(len(clips), s + batch)))
+            x, _ = clips.batch(idx, settings.model.frames, settings.normalisation, None, settings.augment)
+            out.append(model(x))
+    return torch.cat(out) if out else torch.zeros(0, settings.model.num_classes)
+
+
+def _settings_from_dict(d: dict) -> TrainSettings:
+    d = dict(d)
+    d["model"] = VcmConfig.from_dict(d["model"])
+    aug = {k: tuple(v) if isinstance(v, list) else v for k, v in d["augment"].items()}
+    d["augment"] = Augment(**aug)
+    return TrainSettings(**d)
+
+
+def train(
+    train_items: Sequence[VideoItem],
+    val_items: Sequence[VideoItem],
+    settings: TrainSettings,
+    out: Path,
+    resume: bool = True,
+    progress: bool = True,
+    command: str = "",
+    max_steps: int | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Train, early-stop, calibrate and export; returns the metrics (also in metrics.json).
+
+    With ``resume`` and an ``out/last.pt`` of the same settings and data, the run goes on
+    from that checkpoint. ``max_steps`` stops early (tests).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(settings.threads)
+    torch.manual_seed(settings.seed)
+    bar = Bar(progress)
+    cfg = settings.model
+    if not train_items:
+        raise ValueError("no training videos")
+    all_items = list(train_items) + list(val_items)
+    n = [0]
+
+    def loaded() -> None:
+        n[0] += 1
+        bar.show("cache", n[0], len(all_items))
+
+    train_clips = Clips(train_items, cfg, out / "cache", loaded)
+    val_clips = Clips(val_items, cfg, out / "cache", loaded)
+
+    model = TimeSformer(cfg)
+    decay = [p for nme, p in model.named_parameters() if p.ndim >= 2 and "embed" not in nme.split(".")[-1]]
+    no_decay = [
+        p for nme, p in model.named_parameters() if not (p.ndim >= 2 and "embed" not in nme.split(".")[-1])
+    ]
+    opt = torch.optim.AdamW(
+        [{"params": decay, "weight_decay": settings.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
+        lr=settings.lr,
+    )
+    steps_per_epoch = math.ceil(len(train_clips) / settings.batch_size)
+    total_steps = steps_per_epoch * settings.epochs
+    warmup = steps_per_epoch * settings.warmup_epochs
+    data_id = sorted(str(Path(it.path).resolve()) for it in all_items)
+    state = {"epoch": 0, "step": 0, "best": None, "best_epoch": -1, "history": [], "stopped": ""}
+    rng = np.random.default_rng(settings.seed)
+
+    last = out / "last.pt"
+    if resume and last.is_file():
+        ck = torch.load(last, map_location="cpu", weights_only=False)
+        if ck["settings"] != settings.to_dict() or ck["data"] != data_id:
+            raise ValueError(
+                f"{last}: belongs to a run with other settings or data; use a new --out or --restart"
+            )
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        state = ck["state"]
+        rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        log(f"resumed {last} at epoch {state['epoch']}")
+
+    def save_last() -> None:
+        tmp = last.with_suffix(".tmp")
+        torch.save(
+            {
+                "settings": settings.to_dict(),
+                "data": data_id,
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "state": state,
+                "rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(),
+            },
+            tmp,
+        )
+        tmp.replace(last)  # atomic: a kill mid-save keeps the previous checkpoint
+
+    started = time.monotonic()
+    while state["epoch"] < settings.epochs and not state["stopped"]:
+        epoch = state["epoch"]
+        model.train()
+        order = rng.permutation(len(train_clips))
+        losses = []
+        for b in range(steps_per_epoch):
+            for g in opt.param_groups:
+                g["lr"] = settings.lr * lr_factor(state["step"], total_steps, warmup)
+            idx = order[b * settings.batch_size : (b + 1) * settings.batch_size]
+            x, y = train_clips.batch(idx, cfg.frames, settings.normalisation, rng, settings.augment)
+            loss = F.cross_entropy(model(x), y, label_smoothing=settings.label_smoothing)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            state["step"] += 1
+            losses.append(float(loss))
+            bar.show(
+                f"epoch {epoch + 1}/{settings.epochs}", b + 1, steps_per_epoch, f"loss {np.mean(losses):.3f}"
+            )
+            if max_steps is not None and state["step"] >= max_steps:
+                break
+        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "lr": opt.param_groups[0]["lr"]}
+        if len(val_clips):
+            logits = predict_logits(model, val_clips, settings)
+            labels = torch.from_numpy(val_clips.labels)
+            record["val_loss"] = float(F.cross_entropy(logits, labels))
+            record["val_acc"] = float((logits.argmax(1) == labels).float().mean())
+            score = [record["val_acc"], -record["val_loss"]]
+        else:
+            score = [0.0, -record["train_loss"]]
+        state["history"].append(record)
+        log(json.dumps(record))
+        state["epoch"] = epoch + 1
+        if state["best"] is None or score > state["best"]:
+            state["best"], state["best_epoch"] = score, epoch + 1
+            torch.save(model.state_dict(), out / "best.pt")
+        if state["epoch"] - state["best_epoch"] >= settings.patience:
+            state["stopped"] = "early_stopping"
+        save_last()
+        if max_steps is not None and state["step"] >= max_steps:
+            break
+
+    model.load_state_dict(torch.load(out / "best.pt", map_location="cpu", weights_only=True))
+    metrics = {
+        "command": command,
+        "settings": settings.to_dict(),
+        "data": _data_summary(train_items, val_items),
+        "parameters": count_parameters(model),
+        "flops": count_flops(cfg),
+        "train_seconds_this_session": round(time.monotonic() - started, 1),
+        "epochs_run": state["epoch"],
+        "best_epoch": state["best_epoch"],
+        "stopped_by": state["stopped"] or ("epochs" if state["epoch"] >= settings.epochs else "max_steps"),
+        "history": state["history"],
+    }
+    temperature = 1.0
+    if len(val_clips):
+        logits = predict_logits(model, val_clips, settings)
+        labels = val_clips.labels
+        temperature = fit_temperature(logits, torch.from_numpy(labels))
+        metrics["validation"] = evaluation(logits, labels, temperature, [it.lighting for it in val_items])
+        write_confusion_png(
+            out / "confusion.png",
+            confusion_matrix(labels, logits.argmax(1).numpy(), len(VIDEO_TYPES)),
+            VIDEO_TYPES,
+        )
+    metrics["temperature"] = temperature
+    export(model, settings, temperature, out / "vcm.pt", metrics)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def evaluation(logits: torch.Tensor, labels: np.ndarray, temperature: float, lighting: Sequence[str]) -> dict:
+    """Accuracy, per-class recall, NLL and ECE before and after temperature, by lighting."""
+    pred = logits.argmax(1).numpy()
+    y = torch.from_numpy(np.asarray(labels))
+    probs = F.softmax(logits / temperature, dim=1)
+    res = {
+        "videos": len(labels),
+        "accuracy": float((pred == labels).mean()) if len(labels) else 0.0,
+        "recall": per_class_recall(labels, pred, VIDEO_TYPES),
+        "nll": float(F.cross_entropy(logits, y)),
+        "nll_calibrated": float(F.cross_entropy(logits / temperature, y)),
+        "ece": expected_calibration_error(F.softmax(logits, 1), y),
+        "ece_calibrated": expected_calibration_error(probs, y),
+        "confusion": confusion_matrix(labels, pred, len(VIDEO_TYPES)).tolist(),
+    }
+    light = np.asarray(lighting)
+    for cond in sorted(set(lighting)):
+        m = light == cond
+        res[f"accuracy_{cond}"] = float((pred[m] == labels[m]).mean())
+    return res
+
+
+def export(
+    model: TimeSformer, settings: TrainSettings, temperature: float, path: Path, metrics: dict
+) -> None:
+    """The classifier file: everything needed to classify, nothing to resume training."""
+    torch.save(
+        {
+            "format": WEIGHTS_FORMAT,
+            "classes": list(VIDEO_TYPES),
+            "config": settings.model.to_dict(),
+            "normalisation": settings.normalisation,
+            "temperature": float(temperature),
+            "state_dict": model.state_dict(),
+            "validation": metrics.get("validation", {}),
+        },
+        path,
+    )
+
+
+def _data_summary(train_items: Sequence[VideoItem], val_items: Sequence[VideoItem]) -> dict:
+    def count(items: Sequence[VideoItem]) -> dict:
+        c: dict[str, int] = {}
+        for it in items:
+            key = f"{it.video_type}/{it.lighting}"
+            c[key] = c.get(key, 0) + 1
+        return dict(sorted(c.items()))
+
+    return {
+        "train": len(train_items),
+        "val": len(val_items),
+        "train_by_type": count(train_items),
+        "val_by_type": count(val_items),
+    }
