@@ -38,6 +38,7 @@ from mlmd.model import (
     video_type_of_task,
 )
 from mlmd.plugins import Plugins
+from mlmd.prompting import check_prompt, save_prompt, save_prompt_png, token_text
 
 log = structlog.get_logger("mlmd.runner")
 
@@ -292,8 +293,14 @@ class JobRunner:
         observed = self.store.load_stage(job.job_id, OBSERVED)
         scene = self.store.load_stage(job.job_id, State.DETECT)
         prompt = templates[label.task].fill(observed, scene, job)
+        problems = check_prompt(prompt)
+        if problems:
+            raise StageError(f"task {label.task}'s template made a malformed prompt: " + "; ".join(problems))
+        record = self.store.folder(job.job_id) / "prompt"
+        save_prompt(prompt, record)
+        save_prompt_png(prompt, record / "prompt.png")
         self.store.save_stage(job.job_id, State.PROMPT, prompt)
-        return StepResult(Outcome.OK, prompt.text())
+        return StepResult(Outcome.OK, token_text(prompt), {"prompt": str(record / "prompt.png")})
 
     def _plan(self, job: JobRequest) -> StepResult:
         from mlmd.safety import check_plan

@@ -102,7 +102,7 @@ def test_demo_timeline(task):
             (carry.target.x, carry.target.y, carry.target.z)
         )
     pauses = [c.pause for c in script.carries if c.pause is not None]
-    assert len(pauses) == (len(layout.transfers) if task == 4 else 0)
+    assert len(pauses) == (len(layout.transfers) if task in (4, 6) else 0)  # both hold still at each stop
 
 
 @pytest.mark.parametrize("task", [1, 2, 3, 4, 5, 6])

@@ -177,8 +177,11 @@ def _order_restore(rng: np.random.Generator) -> TaskLayout:
     dragged = new_object(rng, _classes(rng, 1)[0], len(containers))
     dragged = place_inside(rng, dragged, containers[0])
     order = (containers[1].id, containers[2].id, containers[0].id)
+    # The operator lets go and holds still at each stop (as in task 4), so that the camera
+    # sees which container the object is in: that is how the order is read from the demo.
     transfers = tuple(
-        Transfer(dragged.id, place_inside(rng, dragged, containers[c]), containers[c].id) for c in order
+        Transfer(dragged.id, place_inside(rng, dragged, containers[c]), containers[c].id, pause=True)
+        for c in order
     )
     return TaskLayout(6, (*containers, dragged), transfers, container_order=order)
 
