@@ -20,9 +20,9 @@ import numpy as np
 class Shape:
     """One class of object: its outline (N, 2) in metres and its nominal height.
 
-    ``container`` shapes are open trays: ``wall`` is their wall thickness and
-    ``height`` the wall height; anything whose outline lies inside the inner outline is
-    in the container.
+    ``container`` shapes are open trays: ``wall`` is their wall thickness, ``height`` the
+    wall height and ``floor`` the floor's thickness (what sits inside rests that high
+    above the table); anything whose outline lies inside the inner outline is in it.
     """
 
     name: str
@@ -30,6 +30,7 @@ class Shape:
     height: float
     container: bool = False
     wall: float = 0.0
+    floor: float = 0.0
 
     @property
     def radius(self) -> float:
@@ -123,8 +124,12 @@ _CATALOGUE: dict[str, Shape] = {
     "letter_g": Shape("letter_g", _block_letter(LETTER_STROKES["letter_g"], 0.034), 0.015),
     "letter_e": Shape("letter_e", _block_letter(LETTER_STROKES["letter_e"], 0.034), 0.015),
     "letter_a": Shape("letter_a", _block_letter(LETTER_STROKES["letter_a"], 0.034), 0.015),
-    "white_container": Shape("white_container", _rectangle(0.11, 0.11), 0.03, container=True, wall=0.006),
-    "black_container": Shape("black_container", _rectangle(0.11, 0.11), 0.03, container=True, wall=0.006),
+    "white_container": Shape(
+        "white_container", _rectangle(0.11, 0.11), 0.03, container=True, wall=0.006, floor=0.003
+    ),
+    "black_container": Shape(
+        "black_container", _rectangle(0.11, 0.11), 0.03, container=True, wall=0.006, floor=0.003
+    ),
 }
 
 

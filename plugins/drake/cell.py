@@ -32,7 +32,7 @@ from mlmd.shapes import Shape as CatalogueShape
 from mlmd.shapes import shape_of
 
 #: the floor of a container tray; parts placed in a container rest on top of it.
-CONTAINER_FLOOR_M = 0.003
+CONTAINER_FLOOR_M = shape_of("white_container").floor  # the catalogue's floor thickness
 TABLE_THICKNESS_M = 0.05
 
 

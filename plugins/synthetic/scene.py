@@ -22,7 +22,7 @@ REACH_Y = (-0.25, 0.25)
 CONTAINER_REACH_X = (0.22, 0.58)
 CONTAINER_REACH_Y = (-0.27, 0.27)
 #: Thickness of a container's floor: what sits inside rests this high above the table.
-CONTAINER_FLOOR = 0.002
+CONTAINER_FLOOR = shape_of("white_container").floor  # the catalogue's, as the Drake cell uses
 #: Clear gap kept between footprints when placing (m).
 GAP = 0.012
 
