@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mlmd_plugins.synthetic.camera import CameraModel
 from mlmd_plugins.synthetic.render import Renderer, sample_look, sensor_depth
-from mlmd_plugins.synthetic.scene import PlacedObject, new_object
+from mlmd_plugins.synthetic.scene import CONTAINER_FLOOR, PlacedObject, new_object
 
 from mlmd.config import load_cell_config
 
