@@ -83,7 +83,7 @@ def test_container_floor_and_rim_depths(camera):
     box = _object("white_container", 0.40, 0.0, yaw=0.0)
     frame = Renderer(camera, sample_look(np.random.default_rng(5), "bright")).render([box])
     centre = frame.depth[320, 320]
-    assert centre == pytest.approx(0.45 - 0.002, abs=1e-5)  # the floor
+    assert centre == pytest.approx(0.45 - CONTAINER_FLOOR, abs=1e-5)  # the floor
     assert frame.depth.min() == pytest.approx(0.45 - box.height, abs=1e-5)  # the rim
 
 
