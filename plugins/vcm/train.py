@@ -248,7 +248,7 @@ def train(
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
             state["step"] += 1
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
             bar.show(
                 f"epoch {epoch + 1}/{settings.epochs}", b + 1, steps_per_epoch, f"loss {np.mean(losses):.3f}"
             )

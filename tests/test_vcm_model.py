@@ -1,0 +1,93 @@
+"""The TimeSformer: shapes, divided space-time attention, embeddings, counted cost."""
+
+from __future__ import annotations
+
+import torch
+from mlmd_plugins.vcm.model import DividedBlock, TimeSformer, VcmConfig, count_flops, count_parameters
+from torch.utils.flop_counter import FlopCounterMode
+
+SMALL = VcmConfig(frames=4, image_size=32, patch=16, dim=32, depth=2, heads=2, dropout=0.0, drop_path=0.0)
+
+
+def test_default_model_is_a_few_million_parameters_and_gives_logits():
+    cfg = VcmConfig()
+    model = TimeSformer(cfg).eval()
+    assert 1e6 < count_parameters(model) < 6e6
+    with torch.inference_mode():
+        out = model(torch.randn(2, cfg.frames, 3, cfg.image_size, cfg.image_size))
+    assert out.shape == (2, 5)
+    assert torch.isfinite(out).all()
+
+
+def test_temporal_output_projection_starts_at_zero():
+    model = TimeSformer(SMALL)
+    for block in model.blocks:
+        assert torch.count_nonzero(block.temporal_fc.weight) == 0
+        assert torch.count_nonzero(block.temporal_fc.bias) == 0
+
+
+def _strong(block: DividedBlock) -> DividedBlock:
+    """Larger weights than the 0.02 init, so that every mixing path shows clearly."""
+    for name, m in block.named_modules():
+        if isinstance(m, torch.nn.Linear) and not name.endswith("temporal_fc"):
+            torch.nn.init.normal_(m.weight, std=0.3)
+    return block.eval()
+
+
+def _frame1_out(block: DividedBlock, x: torch.Tensor, cls: torch.Tensor) -> torch.Tensor:
+    with torch.no_grad():
+        _, out = block(cls, x)
+    return out[:, 1]
+
+
+def test_divided_attention_mixes_frames_only_through_temporal_attention():
+    torch.manual_seed(0)
+    block = _strong(DividedBlock(SMALL, 0.0))
+    cls = torch.randn(1, 1, SMALL.dim)
+    x = torch.randn(1, 3, 4, SMALL.dim)  # 3 frames of 4 patches
+    changed = x.clone()
+    changed[:, 0] += torch.randn(1, 4, SMALL.dim)  # alter frame 0 only
+    # A fresh block (temporal_fc = 0) is a spatial ViT block: frame 1 ignores frame 0.
+    assert torch.allclose(_frame1_out(block, x, cls), _frame1_out(block, changed, cls), atol=1e-6)
+    # Once temporal attention has weight, frame 1's patches see frame 0's (eq. 1 over time).
+    torch.nn.init.normal_(block.temporal_fc.weight, std=0.2)
+    assert not torch.allclose(_frame1_out(block, x, cls), _frame1_out(block, changed, cls), atol=1e-4)
+
+
+def test_spatial_attention_mixes_patches_of_one_frame():
+    torch.manual_seed(1)
+    block = _strong(DividedBlock(SMALL, 0.0))
+    cls = torch.randn(1, 1, SMALL.dim)
+    x = torch.randn(1, 2, 4, SMALL.dim)
+    changed = x.clone()
+    changed[:, 1, 3] += torch.randn(SMALL.dim)  # patch 3 of frame 1 (not a constant: LayerNorm removes it)
+    with torch.no_grad():
+        a, b = block(cls, x)[1], block(cls, changed)[1]
+    assert not torch.allclose(a[:, 1, 0], b[:, 1, 0], atol=1e-4)  # patch 0 of the same frame moved
+
+
+def test_embeddings_are_interpolated_for_other_frame_counts_and_sizes():
+    model = TimeSformer(SMALL).eval()
+    assert model.time_embedding(SMALL.frames) is model.time_embed
+    te = model.time_embedding(7)
+    assert te.shape == (1, 7, SMALL.dim)
+    # linear interpolation keeps the ends near the trained first and last embeddings
+    assert torch.allclose(model.time_embedding(SMALL.frames * 2)[0, 0], model.time_embed[0, 0], atol=0.05)
+    assert model.space_embedding(3, 5).shape == (1, 16, SMALL.dim)
+    with torch.inference_mode():
+        out = model(torch.randn(1, 6, 3, 48, 80))
+    assert out.shape == (1, 5) and torch.isfinite(out).all()
+
+
+def test_flop_count_covers_torch_counted_matmuls_and_attention():
+    cfg = VcmConfig(frames=4, image_size=64, dim=64, depth=2, heads=2)
+    model = TimeSformer(cfg).eval()
+    counter = FlopCounterMode(display=False)
+    with counter, torch.inference_mode():
+        model(torch.randn(1, cfg.frames, 3, cfg.image_size, cfg.image_size))
+    torch_flops = counter.get_total_flops()  # linear, conv and attention products, 2 per MAC
+    ours = count_flops(cfg)
+    # ours adds softmax, norms, GELU and residuals: a little more, never less
+    assert torch_flops <= ours <= 1.15 * torch_flops
+    # the attention terms matter: a count without them would fall short of torch's
+    assert count_flops(cfg, frames=8) > 2 * ours * 0.95

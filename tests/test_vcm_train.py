@@ -1,0 +1,163 @@
+"""Datasets, augmentation and training: loss falls, a killed run resumes, files come out."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+from mlmd_plugins.vcm import training_items
+from mlmd_plugins.vcm.calibration import expected_calibration_error, fit_temperature
+from mlmd_plugins.vcm.dataset import (
+    Augment,
+    augment_frames,
+    cached_clip,
+    scan,
+    split,
+    subsample,
+    train_indices,
+)
+from mlmd_plugins.vcm.model import TimeSformer, VcmConfig
+from mlmd_plugins.vcm.toy import write_toy_dataset
+from mlmd_plugins.vcm.train import TrainSettings, lr_factor, train
+from mlmd_plugins.vcm.video import normalise
+
+from mlmd.components import StageError
+
+TINY = VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return write_toy_dataset(tmp_path_factory.mktemp("toy"), 6, size=48)
+
+
+def test_scan_reads_class_folders_and_manifest(toy):
+    items = scan(toy)
+    assert len(items) == 30
+    assert {it.lighting for it in items} == {"bright", "dim"}
+    assert all(it.path.parent.name == it.video_type for it in items)
+
+
+def test_scan_rejects_a_folder_that_is_not_a_video_type(tmp_path, toy):
+    (tmp_path / "juggling").mkdir()
+    (tmp_path / "juggling" / "a.mp4").write_bytes((toy / "rearrange" / "toy_000.mp4").read_bytes())
+    with pytest.raises(StageError, match=r"juggling.*expected one of"):
+        scan(tmp_path)
+
+
+def test_subsample_and_split_are_balanced_over_types_and_lighting(toy):
+    items = subsample(scan(toy), 4, seed=0)
+    assert len(items) == 20
+    for vt in {it.video_type for it in items}:
+        lights = [it.lighting for it in items if it.video_type == vt]
+        assert lights.count("bright") == 2 and lights.count("dim") == 2
+    train_items, val_items = split(items, 0.25, seed=0)
+    assert len(val_items) == 5 and len({it.video_type for it in val_items}) == 5
+    assert not {it.path for it in train_items} & {it.path for it in val_items}
+
+
+def test_manifest_test_rows_are_held_out_of_training(tmp_path):
+    root = write_toy_dataset(tmp_path / "d", 2, size=32)
+    text = (root / "manifest.csv").read_text().splitlines()
+    text = [line.replace(",train", ",test") if "toy_001" in line else line for line in text]
+    (root / "manifest.csv").write_text("\n".join(text) + "\n")
+    tr, val = training_items(root, None, 0.5, 0)
+    assert len(tr) + len(val) == 5
+    assert all("toy_001" not in it.path.name for it in tr + val)
+
+
+def test_cached_clip_is_decoded_once(toy, tmp_path):
+    video = toy / "follow_motion" / "toy_000.mp4"
+    a = cached_clip(video, 16, 32, tmp_path)
+    files = list(tmp_path.glob("*.npy"))
+    assert a.shape == (16, 32, 32, 3) and len(files) == 1
+    np.save(files[0], np.zeros_like(a))  # the second call must come from the cache
+    assert not cached_clip(video, 16, 32, tmp_path).any()
+
+
+def test_augmentations_keep_shape_and_dim_the_light():
+    rng = np.random.default_rng(0)
+    clip = np.random.default_rng(1).integers(60, 200, (8, 32, 32, 3)).astype(np.uint8)
+    aug = Augment(exposure=(0.3, 0.3), contrast=(1.0, 1.0), gamma=(1.0, 1.0), noise=(0.0, 0.0))
+    out = augment_frames(clip, rng, aug)
+    assert out.shape == clip.shape and out.dtype == np.uint8
+    assert out.mean() < 0.45 * clip.mean()
+    idx = train_indices(32, 8, rng, Augment())
+    assert idx.shape == (8,) and (np.diff(idx) >= 0).all() and idx.max() < 32
+
+
+def test_learning_rate_warms_up_then_decays_by_cosine():
+    f = [lr_factor(s, 100, 10) for s in range(100)]
+    assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
+    assert f[55] == pytest.approx(0.5, abs=0.02) and f[99] < 0.01
+    assert all(a >= b for a, b in itertools.pairwise(f[9:]))
+
+
+def test_loss_falls_when_training_from_scratch(toy):
+    torch.manual_seed(0)
+    items = scan(toy)
+    clips = [cached_clip(it.path, 8, TINY.image_size, toy / ".cache") for it in items]
+    x = torch.from_numpy(np.stack([normalise(c[::2], "clip") for c in clips]))
+    y = torch.tensor([it.label for it in items])
+    model = TimeSformer(TINY)
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    losses = []
+    for _ in range(25):
+        loss = F.cross_entropy(model(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert losses[0] > 1.4  # about ln 5 at the start
+    assert np.mean(losses[-3:]) < 0.5 * losses[0]
+
+
+def test_training_run_writes_its_files_and_resumes_after_a_kill(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    settings = TrainSettings(model=TINY, epochs=3, batch_size=8, warmup_epochs=1, lr=2e-3)
+    out = tmp_path / "run"
+    # a run killed after its first epoch leaves last.pt behind ...
+    train(tr, val, settings, out, progress=False, max_steps=3, log=lambda s: None)
+    first = torch.load(out / "last.pt", weights_only=False)["state"]
+    assert first["epoch"] == 1
+    # ... and the same command carries on from it
+    said = []
+    metrics = train(tr, val, settings, out, progress=False, log=said.append)
+    assert any(s.startswith("resumed") for s in said)
+    assert metrics["epochs_run"] == 3 and len(metrics["history"]) == 3
+    assert metrics["history"][0] == first["history"][0]
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["validation"]["videos"] == len(val) and 0.5 <= saved["temperature"] <= 10
+    assert set(saved["validation"]["recall"]) == {
+        "simple_manipulation",
+        "rearrange",
+        "follow_motion",
+        "same_shape",
+        "pick_in_order_restore",
+    }
+    png = cv2.imread(str(out / "confusion.png"))
+    assert png is not None and png.shape[0] > 300
+    data = torch.load(out / "vcm.pt", weights_only=True)
+    assert data["config"]["frames"] == TINY.frames and data["classes"][0] == "simple_manipulation"
+    # a different run in the same folder is refused rather than silently mixed
+    with pytest.raises(ValueError, match="other settings"):
+        train(tr, val, TrainSettings(model=TINY, epochs=4), out, progress=False, log=lambda s: None)
+
+
+def test_temperature_scaling_tempers_overconfident_logits():
+    gen = torch.Generator().manual_seed(0)
+    labels = torch.randint(0, 5, (400,), generator=gen)
+    noisy = torch.where(
+        torch.rand(400, generator=gen) < 0.3, torch.randint(0, 5, (400,), generator=gen), labels
+    )
+    logits = F.one_hot(noisy, 5).double() * 8.0  # 70-ish % right but sure of itself
+    t = fit_temperature(logits, labels)
+    assert t > 2.0
+    before = expected_calibration_error(F.softmax(logits, 1), labels)
+    after = expected_calibration_error(F.softmax(logits / t, 1), labels)
+    assert after < 0.5 * before

@@ -1,0 +1,86 @@
+"""Frame sampling, decoding, letterboxing and normalisation."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from mlmd_plugins.vcm.video import letterbox, load_clip, normalise, probe, read_frames, sample_indices
+
+from mlmd.components import StageError
+
+
+def _numbered_video(path, frames: int, size=(96, 64), fps: float = 10.0) -> None:
+    """Frame i is a flat grey of level 8 * i, so a decoded frame tells its index."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    for i in range(frames):
+        writer.write(np.full((size[1], size[0], 3), 8 * i, np.uint8))
+    writer.release()
+
+
+def test_middle_frames_of_uniform_segments_cover_the_whole_video():
+    idx = sample_indices(100, 4)
+    assert idx.tolist() == [12, 37, 62, 87]
+    # a long and a short recording of the same demo sample the same moments
+    assert (sample_indices(300, 4) / 300).round(2).tolist() == (idx / 100).round(2).tolist()
+
+
+def test_random_sampling_stays_within_each_segment():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        idx = sample_indices(80, 8, rng)
+        assert ((idx >= np.arange(8) * 10) & (idx < np.arange(1, 9) * 10)).all()
+
+
+def test_short_videos_repeat_frames_and_spans_crop_in_time():
+    assert sample_indices(3, 8).tolist() == [0, 0, 0, 1, 1, 2, 2, 2]
+    assert sample_indices(100, 2, span=(0.5, 1.0)).tolist() == [62, 87]
+    with pytest.raises(ValueError, match="span"):
+        sample_indices(10, 2, span=(0.6, 0.4))
+
+
+def test_letterbox_keeps_the_aspect_ratio_with_black_bars():
+    img = np.full((48, 96, 3), 200, np.uint8)
+    out = letterbox(img, 64)
+    assert out.shape == (64, 64, 3)
+    rows = np.nonzero(out[:, 32, 0] > 100)[0]
+    assert rows.min() == 16 and rows.max() == 47  # 96x48 -> 64x32, centred
+    assert out[0, 32, 0] == 0 and out[63, 32, 0] == 0
+
+
+def test_read_frames_returns_the_asked_frames_in_the_asked_order(tmp_path):
+    path = tmp_path / "n.avi"
+    _numbered_video(path, 20)
+    frames = read_frames(path, np.array([15, 2, 2, 7]), 32)
+    levels = frames.reshape(4, -1)[:, 32 * 16 : 32 * 16 + 32].mean(axis=1) / 8  # a row inside the picture
+    assert np.allclose(levels, [15, 2, 2, 7], atol=0.5)
+
+
+def test_frames_past_the_real_end_repeat_the_last_one(tmp_path):
+    path = tmp_path / "n.avi"
+    _numbered_video(path, 6)
+    frames = read_frames(path, np.array([1, 5, 40]), 32)
+    assert np.array_equal(frames[2], frames[1])
+    count, fps = probe(path)
+    assert count == 6 and fps == pytest.approx(10.0)
+    assert load_clip(path, 3, 32).shape == (3, 32, 32, 3)
+
+
+def test_unreadable_video_names_the_file(tmp_path):
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"not a video")
+    with pytest.raises(StageError, match=r"broken\.mp4"):
+        read_frames(bad, np.array([0]), 32)
+
+
+def test_clip_normalisation_makes_a_dim_clip_look_like_a_bright_one():
+    rng = np.random.default_rng(0)
+    bright = rng.integers(40, 230, (4, 16, 16, 3)).astype(np.uint8)
+    dim = (bright * 0.3).astype(np.uint8)
+    nb, nd = normalise(bright, "clip"), normalise(dim, "clip")
+    assert nb.shape == (4, 3, 16, 16) and nb.dtype == np.float32
+    assert np.abs(nb - nd).mean() < 0.05  # only quantisation separates them
+    fb, fd = normalise(bright, "fixed"), normalise(dim, "fixed")
+    assert np.abs(fb - fd).mean() > 1.0  # a fixed scale does not
+    with pytest.raises(ValueError, match="normalisation"):
+        normalise(bright, "none")
