@@ -1,0 +1,87 @@
+"""The vcm classifier plugin: task mapping, calibrated probabilities, settings errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from mlmd_plugins.vcm import training_items
+from mlmd_plugins.vcm.classifier import VcmClassifier, task_of
+from mlmd_plugins.vcm.model import VcmConfig
+from mlmd_plugins.vcm.ship import sha256, ship
+from mlmd_plugins.vcm.toy import write_toy_dataset
+from mlmd_plugins.vcm.train import TrainSettings, train
+from mlmd_plugins.vcm.video import probe
+
+from mlmd.config import ConfigError
+from mlmd.model import VIDEO_TYPES, Demo, JobRequest
+from mlmd.plugins import Plugins
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A tiny classifier trained on toy videos: real weights, a real temperature."""
+    root = write_toy_dataset(tmp_path_factory.mktemp("toy"), 4, size=48)
+    tr, val = training_items(root, None, 0.25, 0)
+    out = tmp_path_factory.mktemp("run")
+    settings = TrainSettings(model=VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2), epochs=2)
+    train(tr, val, settings, out, progress=False, command="mlmd train vcm toy", log=lambda s: None)
+    return root, out
+
+
+def _job(tmp_path, nouns=()):
+    return JobRequest(job_id="j1", folder=tmp_path, nouns=tuple(nouns))
+
+
+def test_novel_nouns_turn_the_shared_video_type_into_task_3(tmp_path):
+    assert task_of("simple_manipulation", _job(tmp_path)) == 1
+    assert task_of("simple_manipulation", _job(tmp_path, ["dax", "wug"])) == 3
+    assert [task_of(v, _job(tmp_path)) for v in VIDEO_TYPES[1:]] == [2, 4, 5, 6]
+
+
+def test_classify_returns_calibrated_probabilities_of_all_five_types(run, tmp_path):
+    root, out = run
+    clf = VcmClassifier({"weights": str(out / "vcm.pt"), "threads": 1})
+    clf.configure()
+    video = root / "same_shape" / "toy_000.mp4"
+    count, fps = probe(video)
+    demo = Demo(video=video, fps=fps, frame_count=count, width=48, height=48)
+    label = clf.classify(demo, _job(tmp_path))
+    assert set(label.probabilities) == set(VIDEO_TYPES)
+    assert sum(label.probabilities.values()) == pytest.approx(1.0)
+    assert label.video_type == max(label.probabilities, key=label.probabilities.get)
+    assert label.confidence == label.probabilities[label.video_type]
+    assert label.decided_by == "classifier"
+    # the stored temperature is the one applied: T -> higher means flatter probabilities
+    hot = VcmClassifier({"weights": str(out / "vcm.pt"), "threads": 1})
+    hot.configure()
+    hot.loaded.temperature *= 50
+    assert max(hot.probabilities(video).values()) < max(label.probabilities.values())
+
+
+def test_bad_settings_and_files_name_the_key(run, tmp_path):
+    with pytest.raises(ConfigError, match="threads"):
+        VcmClassifier({"threads": 0})
+    with pytest.raises(ConfigError, match="unknown settings"):
+        VcmClassifier({"wieghts": "x"})
+    missing = VcmClassifier({"weights": str(tmp_path / "nope.pt")})
+    with pytest.raises(ConfigError, match=r"nope\.pt.*not found"):
+        missing.configure()
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"junk")
+    with pytest.raises(ConfigError, match="not a VCM weights file"):
+        VcmClassifier({"weights": str(junk)}).configure()
+
+
+def test_ship_writes_a_manifest_that_matches_the_file(run, tmp_path):
+    _, out = run
+    m = ship(out, tmp_path / "weights", data_note="toy")
+    assert m["sha256"] == sha256(tmp_path / "weights" / "vcm.pt")
+    assert json.loads((tmp_path / "weights" / "manifest.json").read_text())["command"] == "mlmd train vcm toy"
+
+
+def test_plugin_registers_the_classifier_and_both_commands():
+    plugins = Plugins()
+    assert "vcm" in plugins.components("classifier")
+    paths = {c.path for c in plugins.commands()}
+    assert {("train", "vcm"), ("bench", "vcm")} <= paths
