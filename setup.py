@@ -9,6 +9,6 @@ from setuptools import find_packages, setup
 plugin_packages = ["mlmd_plugins"] + [f"mlmd_plugins.{p}" for p in find_packages("plugins")]
 
 setup(
-    packages=find_packages(include=["mlmd", "mlmd.*"]) + plugin_packages,
-    package_dir={"mlmd_plugins": "plugins"},
+    packages=[*find_packages(include=["mlmd", "mlmd.*"]), *plugin_packages, "mlmd_cell_configs"],
+    package_dir={"mlmd_plugins": "plugins", "mlmd_cell_configs": "cell_configs"},
 )

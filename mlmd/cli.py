@@ -19,8 +19,6 @@ from typing import Any
 
 from mlmd import __version__
 
-REPO_CONFIGS = Path(__file__).resolve().parent.parent / "cell_configs"
-DEFAULT_CONFIG = REPO_CONFIGS / "sim_cell.yaml"
 SYSTEM_CONFIG = Path("/etc/mlmd/cell.yaml")
 
 #: Command groups that plugins fill; listed even when empty so `mlmd bench` explains itself.
@@ -34,7 +32,9 @@ GROUPS = {
 def default_config() -> Path:
     """The config a command uses when none is given: /etc/mlmd/cell.yaml, else the
     embedded simulated cell."""
-    return SYSTEM_CONFIG if SYSTEM_CONFIG.exists() else DEFAULT_CONFIG
+    from mlmd.config import shipped_config
+
+    return SYSTEM_CONFIG if SYSTEM_CONFIG.exists() else shipped_config()
 
 
 # --------------------------------------------------------------------------- helpers
@@ -306,7 +306,10 @@ def main(argv: list[str] | None = None) -> int:
     from mlmd.plugins import PluginError, Plugins
 
     try:
-        plugin_commands = Plugins().commands()
+        errors: list[str] = []
+        plugin_commands = Plugins().commands(errors)
+        for error in errors:
+            print(f"warning: {error}", file=sys.stderr)
         args = build_parser(plugin_commands).parse_args(argv)
         if not getattr(args, "func", None):
             build_parser(plugin_commands).print_help()

@@ -254,6 +254,13 @@ class CellConfig:
 # --------------------------------------------------------------------------- loading
 
 
+def shipped_config(name: str = "sim_cell.yaml") -> Path:
+    """A cell config shipped with mlmd; the default is the embedded simulated cell."""
+    from importlib.resources import files
+
+    return Path(str(files("mlmd_cell_configs") / name))
+
+
 def load_cell_config(path: Path | str) -> CellConfig:
     """Read and validate a cell config file; raise :class:`ConfigError` naming the key."""
     path = Path(path)

@@ -48,7 +48,9 @@ def run_demo(
     job_id = new_job_id()
     folder = store.input_folder(job_id)
     folder.mkdir(parents=True)
-    request = {"options": {"task": task, "seed": seed, "lighting": lighting}}
+    request: dict = {"options": {"task": task, "seed": seed, "lighting": lighting}}
+    if task == 3:
+        request["nouns"] = ["dax", "blicket"]  # task 3's novel nouns come with the job
     (folder / JOB_YAML).write_text(yaml.safe_dump(request))
     journal.create_job(job_id, "demo", {**request, "name": "demo"})
     runner = JobRunner(cell, plugins, journal, store, components)

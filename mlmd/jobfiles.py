@@ -18,16 +18,18 @@ from __future__ import annotations
 import os
 import pickle
 import secrets
+import shutil
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from mlmd.config import ConfigError
-from mlmd.model import TASKS, JobRequest
+from mlmd.components import StageError
+from mlmd.config import CameraConfig, ConfigError
+from mlmd.model import TASKS, Demo, JobRequest, SceneCapture
 
 JOB_YAML = "job.yaml"
 READY_MARKER = "READY"
@@ -116,6 +118,16 @@ class JobStore:
             Path(tmp).unlink(missing_ok=True)
             raise
 
+    def keep_artifacts(self, job_id: str, paths: Sequence[Path]) -> tuple[Path, ...]:
+        """Copy files a component made (a recording of the run) into the job's record."""
+        folder = self.folder(job_id) / "artifacts"
+        kept = []
+        for path in paths:
+            if Path(path).is_file():
+                folder.mkdir(parents=True, exist_ok=True)
+                kept.append(Path(shutil.copy2(path, folder / Path(path).name)))
+        return tuple(kept)
+
     def load_stage(self, job_id: str, state: str) -> Any:
         """Load a stage's saved output; ``KeyError`` when the stage has not finished."""
         path = self.folder(job_id) / "stages" / f"{state}.pkl"
@@ -123,3 +135,67 @@ class JobStore:
             raise KeyError(f"job {job_id} has no saved output of {state}")
         with path.open("rb") as f:
             return pickle.load(f)  # our own files, written by save_stage
+
+
+# --------------------------------------------------------------------------- reading files
+
+
+def probe_video(path: Path) -> Demo:
+    """Open a demo video with OpenCV and read its frame rate, length and size."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise StageError(f"{path}: cannot be opened as a video")
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+        height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        ok, _ = cap.read()
+    finally:
+        cap.release()
+    if not ok or count <= 0 or width <= 0:
+        raise StageError(f"{path}: holds no decodable frames")
+    if fps <= 0:
+        raise StageError(f"{path}: has no frame rate")
+    return Demo(video=path, fps=fps, frame_count=count, width=width, height=height)
+
+
+def read_demo(folder: Path) -> Demo:
+    """The demo video of a job folder, probed; a clear error when there is none."""
+    path = find_demo(folder)
+    if path is None:
+        raise StageError(f"{folder}: no demo video; expected one of {', '.join(DEMO_NAMES)}")
+    return probe_video(path)
+
+
+def read_scene(folder: Path, camera: CameraConfig) -> SceneCapture:
+    """The RGB-D scene of a job folder, with the cell camera's model (a PNG carries none)."""
+    import cv2
+    import numpy as np
+
+    intrinsics = camera.intrinsics.intrinsics()
+    rgb_path, depth_path = folder / SCENE_RGB, folder / SCENE_DEPTH
+    for path in (rgb_path, depth_path):
+        if not path.is_file():
+            raise StageError(f"{path}: missing; a job folder needs {SCENE_RGB} and {SCENE_DEPTH}")
+    bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise StageError(f"{rgb_path}: not a readable image")
+    depth = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
+    if depth is None or depth.dtype != np.uint16 or depth.ndim != 2:
+        raise StageError(f"{depth_path}: expected a single-channel 16-bit PNG of millimetres")
+    for path, image in ((rgb_path, bgr), (depth_path, depth)):
+        if image.shape[:2] != (intrinsics.height, intrinsics.width):
+            raise StageError(
+                f"{path}: is {image.shape[1]}x{image.shape[0]}, the cell camera is "
+                f"{intrinsics.width}x{intrinsics.height}"
+            )
+    return SceneCapture(
+        rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
+        depth_mm=depth,
+        intrinsics=intrinsics,
+        camera_pose=camera.pose.pose(),
+        captured_at=time.time(),
+    )

@@ -161,8 +161,12 @@ class Plugins:
             self._templates = templates
         return self._templates
 
-    def commands(self) -> list[Command]:
-        """Every command-line command contributed by a plugin."""
+    def commands(self, errors: list[str] | None = None) -> list[Command]:
+        """Every command-line command contributed by a plugin.
+
+        A plugin whose registration raises is left out and its error appended to
+        ``errors``, so one broken plugin cannot take the whole command line down.
+        """
         found: list[Command] = []
         for impl in self.manager.hook.register_commands.get_hookimpls():
             plugin = self._plugin_of(impl)
@@ -177,7 +181,12 @@ class Plugins:
                 words = (path,) if isinstance(path, str) else tuple(path)
                 found.append(Command(words, help, setup, run, _plugin))
 
-            impl.function(register=register)
+            try:
+                impl.function(register=register)
+            except Exception as exc:
+                if errors is None:
+                    raise
+                errors.append(f"plugin {plugin!r} could not register its commands: {exc!r}")
         return found
 
     # ----------------------------------------------------------------- selection

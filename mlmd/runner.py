@@ -330,6 +330,7 @@ class JobRunner:
         if violations:
             raise StageError("the safety gate refused the plan: " + "; ".join(violations))
         report = self._run_backend(job.job_id, plan, scene)
+        report = replace(report, artifacts=self.store.keep_artifacts(job.job_id, report.artifacts))
         self.store.save_stage(job.job_id, State.EXECUTE, report)
         data: dict[str, Any] = {"items_executed": report.items_executed, "items_total": report.items_total}
         if not report.completed and self.shutting_down and job.job_id not in self._cancelled:

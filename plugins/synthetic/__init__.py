@@ -17,10 +17,10 @@ TASK_NUMBERS = (1, 2, 3, 4, 5, 6)
 
 
 def default_cell_path() -> Path:
-    """The embedded simulated cell's config (cell_configs/sim_cell.yaml beside the package)."""
-    import mlmd
+    """The embedded simulated cell's config."""
+    from mlmd.config import shipped_config
 
-    return Path(mlmd.__file__).resolve().parent.parent / "cell_configs" / "sim_cell.yaml"
+    return shipped_config()
 
 
 def _scene_source(context):

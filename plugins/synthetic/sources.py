@@ -11,15 +11,11 @@ from __future__ import annotations
 import shutil
 import tempfile
 import threading
-import time
 from pathlib import Path
-
-import cv2
-import numpy as np
 
 from mlmd.components import Component, ComponentContext, StageError
 from mlmd.config import CellConfig
-from mlmd.jobfiles import DEMO_NAMES, JOB_YAML, SCENE_DEPTH, SCENE_RGB, find_demo
+from mlmd.jobfiles import JOB_YAML, SCENE_DEPTH, SCENE_RGB, find_demo, read_demo, read_scene
 from mlmd.model import TASKS, Demo, JobRequest, SceneCapture
 
 from .job import TRUTH_FILE, write_job_folder
@@ -70,23 +66,6 @@ def ensure_job_files(job: JobRequest, cell: CellConfig) -> None:
                     shutil.move(str(Path(tmp) / name), folder / name)
 
 
-def read_demo(path: Path) -> Demo:
-    """Open a video and read its frame rate, length and size."""
-    cap = cv2.VideoCapture(str(path))
-    try:
-        if not cap.isOpened():
-            raise StageError(f"{path}: cannot be opened as a video")
-        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        ok, _ = cap.read()
-    finally:
-        cap.release()
-    if not ok or count <= 0 or fps <= 0:
-        raise StageError(f"{path}: holds no decodable frames with a frame rate")
-    return Demo(video=path, fps=fps, frame_count=count, width=width, height=height)
-
-
 class SyntheticDemoSource(Component):
     """Gives the job's demo video, rendering the job first when the folder has none."""
 
@@ -95,10 +74,7 @@ class SyntheticDemoSource(Component):
 
     def get_demo(self, job: JobRequest) -> Demo:
         ensure_job_files(job, self.cell)
-        path = find_demo(job.folder)
-        if path is None:
-            raise StageError(f"{job.folder}: no demo video; expected one of {', '.join(DEMO_NAMES)}")
-        return read_demo(path)
+        return read_demo(job.folder)
 
 
 class SyntheticSceneSource(Component):
@@ -109,25 +85,4 @@ class SyntheticSceneSource(Component):
 
     def capture(self, job: JobRequest) -> SceneCapture:
         ensure_job_files(job, self.cell)
-        camera = self.cell.camera
-        intrinsics = camera.intrinsics.intrinsics()
-        rgb_path, depth_path = job.folder / SCENE_RGB, job.folder / SCENE_DEPTH
-        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise StageError(f"{rgb_path}: not a readable image")
-        depth = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
-        if depth is None or depth.dtype != np.uint16 or depth.ndim != 2:
-            raise StageError(f"{depth_path}: expected a single-channel 16-bit PNG of millimetres")
-        for path, image in ((rgb_path, bgr), (depth_path, depth)):
-            if image.shape[:2] != (intrinsics.height, intrinsics.width):
-                raise StageError(
-                    f"{path}: is {image.shape[1]}x{image.shape[0]}, the cell camera is "
-                    f"{intrinsics.width}x{intrinsics.height}"
-                )
-        return SceneCapture(
-            rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
-            depth_mm=depth,
-            intrinsics=intrinsics,
-            camera_pose=camera.pose.pose(),
-            captured_at=time.time(),
-        )
+        return read_scene(job.folder, self.cell.camera)
