@@ -213,7 +213,7 @@ def build_parser(plugin_commands: list | None = None) -> argparse.ArgumentParser
     p = sub.add_parser("submit", help="submit a job folder to the daemon")
     p.add_argument("folder", help="a job folder: demo.mp4, scene_rgb.png, scene_depth.png, job.yaml")
     p.add_argument("--noun", action="append", help="a novel noun (task 3), in the demo's order; repeat")
-    p.add_argument("--task", type=int, choices=range(1, 7), metavar="N", help="task override, 1-6")
+    p.add_argument("--task", type=int, metavar="N", help="task override: a registered task number")
     _client_options(p)
     p.set_defaults(func=cmd_submit)
 
@@ -242,7 +242,7 @@ def build_parser(plugin_commands: list | None = None) -> argparse.ArgumentParser
         p = sub.add_parser(name, help=helptext)
         p.add_argument("job")
         if name == "confirm":
-            p.add_argument("--task", type=int, choices=range(1, 7), metavar="N", help="the task to use")
+            p.add_argument("--task", type=int, metavar="N", help="the task to use (a registered task number)")
         _client_options(p)
         p.set_defaults(func=cmd_operator)
 

@@ -29,7 +29,7 @@ import yaml
 
 from mlmd.components import StageError
 from mlmd.config import CameraConfig, ConfigError
-from mlmd.model import TASKS, Demo, JobRequest, SceneCapture
+from mlmd.model import Demo, JobRequest, SceneCapture
 
 JOB_YAML = "job.yaml"
 READY_MARKER = "READY"
@@ -70,8 +70,10 @@ def read_job_options(folder: Path) -> dict[str, Any]:
     if not isinstance(nouns, list) or not all(isinstance(n, str) and n.strip() for n in nouns):
         raise ConfigError(path, "nouns", f"expected a list of non-empty strings, got {nouns!r}")
     task = data.get("task")
-    if task is not None and (isinstance(task, bool) or task not in TASKS):
-        raise ConfigError(path, "task", f"expected a task number in {sorted(TASKS)}, got {task!r}")
+    # The paper's tasks are 1-6; a plugin may add more, so only the form is checked here
+    # and the runner checks the number against the registered task templates.
+    if task is not None and (isinstance(task, bool) or not isinstance(task, int) or task < 1):
+        raise ConfigError(path, "task", f"expected a task number (1-6, or a plugin's task), got {task!r}")
     options = data.get("options", {})
     if not isinstance(options, dict):
         raise ConfigError(path, "options", f"expected a mapping, got {options!r}")

@@ -209,7 +209,7 @@ class JobRunner:
                 raise TransitionError(
                     f"override needs a task among the registered ones {known}, got {task!r}"
                 )
-            label = TaskLabel(task, video_type_of_task(task), {video_type_of_task(task): 1.0}, "operator")
+            label = self._chosen_label(task, "operator")
             self.store.save_stage(job_id, State.CLASSIFY, label)
             data["task"] = task
         elif outcome == Outcome.CONFIRM and state == State.CONFIRM_TASK:
@@ -254,8 +254,12 @@ class JobRunner:
     def _classify(self, job: JobRequest) -> StepResult:
         templates = self.plugins.task_templates()
         if job.task_override is not None:
-            task = job.task_override
-            label = TaskLabel(task, video_type_of_task(task), {video_type_of_task(task): 1.0}, "job")
+            if job.task_override not in templates:
+                raise StageError(
+                    f"job.yaml: task: {job.task_override} has no task template; "
+                    f"registered: {sorted(templates)}"
+                )
+            label = self._chosen_label(job.task_override, "job")
         else:
             demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
             label = self.component("classifier").classify(demo, job)
@@ -271,6 +275,12 @@ class JobRunner:
                 data,
             )
         return StepResult(Outcome.OK, f"task {label.task} ({label.video_type}, {label.decided_by})", data)
+
+    def _chosen_label(self, task: int, by: str) -> TaskLabel:
+        """The label of a task chosen by the job or the operator, not by the classifier."""
+        template = self.plugins.task_templates().get(task)
+        video_type = template.video_type if template is not None else video_type_of_task(task)
+        return TaskLabel(task, video_type, {video_type: 1.0}, by)
 
     def _detect(self, job: JobRequest) -> StepResult:
         capture = self.component("scene_source").capture(job)

@@ -242,12 +242,12 @@ def test_inbox_takes_only_complete_folders_once(cell: Cell) -> None:
 
 def test_bad_job_yaml_fails_that_job_only(cell: Cell) -> None:
     cell.start()
-    write_job(cell.state / "inbox" / "bad", job_yaml="task: 9\n")
+    write_job(cell.state / "inbox" / "bad", job_yaml="task: two\n")
     job = cell.only_job()
     assert cell.wait_for(job, TERMINAL) == State.FAILED
     journal = Journal(cell.state / "journal.db")
     reason = journal.get(job).reason
-    assert "job.yaml: task: expected a task number in [1, 2, 3, 4, 5, 6], got 9" in reason
+    assert "job.yaml: task: expected a task number (1-6, or a plugin's task), got 'two'" in reason
     write_job(cell.state / "inbox" / "good")
     deadline = time.monotonic() + 20
     while len(journal.jobs()) < 2 and time.monotonic() < deadline:

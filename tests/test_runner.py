@@ -121,6 +121,15 @@ def test_task_override_skips_the_classifier(
     assert (label.task, label.decided_by) == (6, "job")
 
 
+def test_an_override_to_an_unregistered_task_fails_with_the_registered_ones(
+    with_testcell: None, tmp_path: Path
+) -> None:
+    runner = make_runner(tmp_path)
+    job = new_job(runner, request={"task": 9})
+    assert runner.run_to_rest(job) == State.FAILED
+    assert "task: 9 has no task template; registered: [1, 2, 3, 4, 5, 6]" in runner.journal.get(job).reason
+
+
 @pytest.mark.parametrize("stage", ["AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN"])
 def test_a_failing_stage_fails_the_job_with_its_reason(
     with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, stage: str
