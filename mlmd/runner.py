@@ -176,6 +176,15 @@ class JobRunner:
         self._notify("after_state", job=job, state=state, outcome=result.outcome, detail=result.detail)
         return new
 
+    def run_through(self, job_id: str, last: State) -> State:
+        """Step a job until it has left ``last`` (or rests earlier): for benchmarks that
+        measure the stages up to one of them."""
+        order = list(STAGE_KINDS)
+        state = self.journal.get(job_id).state
+        while state in order and order.index(state) <= order.index(last):
+            state = self.step(job_id)
+        return state
+
     def run_to_rest(self, job_id: str) -> State:
         """Step a job until it is terminal or holding for the operator."""
         state = self.journal.get(job_id).state

@@ -11,3 +11,12 @@ def register_task_templates(register):
 
     for template in ALL_TASKS:
         register(template())
+
+
+@hookimpl
+def register_commands(register):
+    from . import bench
+
+    register(
+        ("bench", "prompt"), "the paper's prompt-generation check over synthetic jobs", bench.setup, bench.run
+    )

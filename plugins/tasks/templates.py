@@ -204,8 +204,12 @@ class FollowMotion(TaskTemplate):
             if float(np.linalg.norm(xy(here) - xy(last))) > POSITION_TOLERANCE:
                 frames.append(frame)
                 last = here
+            elif frame is observed.end and frames:
+                frames[-1] = frame  # the last pause was the final position: show the clean end
         if not frames or frames[-1] is not observed.end:
-            frames = [f for f in frames if f is not observed.end] + [observed.end]
+            raise StageError(
+                "follow motion: the object's final position is not visible at the end of the demo"
+            )
         return moved.before, frames
 
     def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt:
