@@ -1,0 +1,232 @@
+"""Where to pick and where to put down: poses, footprints, free table spots, container slots.
+
+Conventions of the motion planner: a step's pick and place are TCP poses with the tool
+pointing down, of which only the position and the yaw (rotation about base z, as a
+quaternion from rpy (0, 0, yaw)) are read; the part turns by place yaw minus pick yaw.
+The pick is the object's top-face centre; the place is the surface under it (table or a
+container's floor) plus the object's height plus a small gap, so the part is let go just
+above where it will rest.
+
+Footprints are the catalogue's outlines (:mod:`mlmd.shapes`) scaled by what the detector
+measured, grown by a margin: the detector's size and position are not exact.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mlmd.goals import point_in_polygon
+from mlmd.model import DetectedObject, Pose
+from mlmd.shapes import shape_of
+
+#: the part is let go this far above the surface it will rest on (m)
+RELEASE_GAP_M = 0.002
+#: footprints are grown by this much around their outline (m): detection error
+FOOTPRINT_MARGIN_M = 0.002
+#: parts set into a container keep this far from its walls and from each other (m)
+CONTAINER_CLEARANCE_M = 0.003
+#: free table spots keep this far from every other footprint and target spot (m)
+TABLE_CLEARANCE_M = 0.012
+#: the table region a free spot may use: inside the camera's view and the robot's reach (m)
+FREE_X = (0.25, 0.55)
+FREE_Y = (-0.25, 0.25)
+#: the grid free spots and container slots are searched on (m)
+GRID_M = 0.005
+
+
+def wrap(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+def object_height(obj: DetectedObject) -> float:
+    """The measured height; the catalogue's when the detector reports none."""
+    return obj.height if obj.height > 0 else shape_of(obj.class_name).height
+
+
+def object_bottom(obj: DetectedObject) -> float:
+    """The z of what the object stands on (its top face less its measured height)."""
+    return obj.position[2] - obj.height
+
+
+def scale_of(obj: DetectedObject) -> float:
+    """The object's size relative to its catalogue shape, from the detected footprint
+    (1 when the detector gives none)."""
+    if not obj.size or min(obj.size) <= 0:
+        return 1.0
+    import cv2
+
+    (_, _), (w, h), _ = cv2.minAreaRect(shape_of(obj.class_name).outline.astype(np.float32))
+    nominal = float(w) * float(h)
+    if nominal <= 0:
+        return 1.0
+    return float(np.clip(math.sqrt(obj.size[0] * obj.size[1] / nominal), 0.8, 1.25))
+
+
+def tcp_pose(x: float, y: float, z: float, yaw: float) -> Pose:
+    return Pose.from_xyz_rpy((float(x), float(y), float(z)), (0.0, 0.0, float(yaw)))
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """An object's outline at yaw 0 (scaled, grown by the margin) and its convex hull."""
+
+    outline: np.ndarray
+    hull: np.ndarray
+
+    @staticmethod
+    def of(obj: DetectedObject, margin: float = FOOTPRINT_MARGIN_M) -> Footprint:
+        outline = shape_of(obj.class_name).outline * scale_of(obj)
+        r = np.linalg.norm(outline, axis=1, keepdims=True)
+        grown = outline * (1.0 + margin / np.maximum(r, 1e-9))
+        return Footprint(grown, convex_hull(grown))
+
+    def placed(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """The hull in the base frame at (x, y, yaw)."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        return self.hull @ np.array([[c, -s], [s, c]]).T + np.array([x, y])
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.convexHull(np.asarray(points, np.float32)).reshape(-1, 2).astype(float)
+
+
+def hulls_overlap(a: np.ndarray, b: np.ndarray, gap: float = 0.0) -> bool:
+    """Whether two convex polygons come closer than ``gap`` (separating axis test)."""
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
+        pa, pb = a @ normals.T, b @ normals.T
+        if np.any((pa.max(axis=0) + gap < pb.min(axis=0)) | (pb.max(axis=0) + gap < pa.min(axis=0))):
+            return False
+    return True
+
+
+# --------------------------------------------------------------------------- containers
+
+
+def container_floor(container: DetectedObject) -> float:
+    """The z of a container's floor, what parts put into it rest on."""
+    return object_bottom(container) + shape_of(container.class_name).floor
+
+
+def container_region(container: DetectedObject) -> np.ndarray:
+    """The inner outline of a container's floor in the base frame (scaled as detected)."""
+    inner = shape_of(container.class_name).inner_outline() * scale_of(container)
+    c, s = math.cos(container.yaw), math.sin(container.yaw)
+    return inner @ np.array([[c, -s], [s, c]]).T + np.asarray(container.position[:2])
+
+
+def holds(container: DetectedObject, xy: Sequence[float]) -> bool:
+    """Whether the point ``xy`` lies over the container's floor."""
+    return shape_of(container.class_name).container and point_in_polygon(xy, container_region(container))
+
+
+def container_holding(xy: Sequence[float], objects: Iterable[DetectedObject]) -> int | None:
+    """The index among ``objects`` of the container whose floor lies under ``xy``."""
+    for i, o in enumerate(objects):
+        if holds(o, xy):
+            return i
+    return None
+
+
+def surface_under(x: float, y: float, objects: Sequence[DetectedObject], table_z: float) -> float:
+    """What a part put down at (x, y) rests on: a container's floor or the table."""
+    i = container_holding((x, y), objects)
+    return container_floor(objects[i]) if i is not None else table_z
+
+
+def _yaw_options(current: float, reference: float, count: int = 24) -> list[float]:
+    """Candidate yaws, the smallest turn from ``current`` first (the part's own yaw, then
+    ``count`` steps aligned with ``reference``, the container's yaw)."""
+    options = [current] + [wrap(reference + k * 2 * math.pi / count) for k in range(count)]
+    return sorted(options, key=lambda a: abs(wrap(a - current)))
+
+
+def container_slots(
+    container: DetectedObject,
+    parts: Sequence[DetectedObject],
+    obstacles: Sequence[np.ndarray] = (),
+) -> list[tuple[float, float, float]] | None:
+    """A pose (x, y, yaw) for each of ``parts`` inside ``container``, every footprint within
+    the floor and clear of the others and of ``obstacles`` (hulls already in it).
+
+    One part goes to the centre; several are spread out, each as far from those placed
+    before as it fits, the first in a corner. None when they do not all fit.
+    """
+    region = container_region(container)
+    c, s = math.cos(container.yaw), math.sin(container.yaw)
+    to_local = np.array([[c, s], [-s, c]])  # base -> container frame
+    local = (region - np.asarray(container.position[:2])) @ to_local.T
+    half = np.abs(local).max(axis=0) - CONTAINER_CLEARANCE_M
+    centre = np.asarray(container.position[:2], float)
+    axis = np.arange(-half[0], half[0] + 1e-9, GRID_M), np.arange(-half[1], half[1] + 1e-9, GRID_M)
+    grid = np.array([(u, v) for u in axis[0] for v in axis[1]])
+    world = grid @ to_local + centre  # container frame -> base
+    placed: list[np.ndarray] = list(obstacles)
+    centres: list[np.ndarray] = [h.mean(axis=0) for h in obstacles]
+    out: list[tuple[float, float, float]] = []
+    for part in parts:
+        foot = Footprint.of(part, 0.0)
+        if centres:
+            d = np.min(np.linalg.norm(world[:, None, :] - np.array(centres)[None], axis=2), axis=1)
+            order = np.argsort(-d, kind="stable")
+        elif len(parts) == 1:
+            order = np.argsort(np.linalg.norm(grid, axis=1), kind="stable")
+        else:
+            order = np.argsort(-(grid[:, 0] + grid[:, 1]), kind="stable")
+        slot = None
+        for k in order:
+            x, y = world[k]
+            for yaw in _yaw_options(part.yaw, container.yaw):
+                hull = foot.placed(x, y, yaw)
+                inner = (hull - centre) @ to_local.T
+                if np.any(np.abs(inner) > half):
+                    continue
+                if any(hulls_overlap(hull, other, CONTAINER_CLEARANCE_M) for other in placed):
+                    continue
+                slot = (float(x), float(y), float(yaw))
+                placed.append(hull)
+                centres.append(np.array([x, y]))
+                break
+            if slot is not None:
+                break
+        if slot is None:
+            return None
+        out.append(slot)
+    return out
+
+
+# --------------------------------------------------------------------------- the table
+
+
+def free_spot(
+    part: DetectedObject,
+    near: Sequence[float],
+    yaw: float,
+    blocked: Sequence[np.ndarray],
+    region: tuple[tuple[float, float], tuple[float, float]] = (FREE_X, FREE_Y),
+) -> tuple[float, float] | None:
+    """The free table spot for ``part`` (at ``yaw``) nearest to ``near``: its footprint
+    inside ``region`` and ``TABLE_CLEARANCE_M`` clear of every hull in ``blocked``."""
+    foot = Footprint.of(part)
+    (x0, x1), (y0, y1) = region
+    xs, ys = np.arange(x0, x1 + 1e-9, GRID_M), np.arange(y0, y1 + 1e-9, GRID_M)
+    grid = np.array([(x, y) for x in xs for y in ys])
+    order = np.argsort(np.linalg.norm(grid - np.asarray(near[:2]), axis=1), kind="stable")
+    for k in order:
+        x, y = grid[k]
+        hull = foot.placed(x, y, yaw)
+        lo, hi = hull.min(axis=0), hull.max(axis=0)
+        if lo[0] < x0 or hi[0] > x1 or lo[1] < y0 or hi[1] > y1:
+            continue
+        if any(hulls_overlap(hull, b, TABLE_CLEARANCE_M) for b in blocked):
+            continue
+        return float(x), float(y)
+    return None
