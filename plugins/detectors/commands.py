@@ -2,8 +2,137 @@
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 from collections.abc import Callable
+from pathlib import Path
+
+
+def setup_train(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", type=Path, help="a YOLO-format data.yaml (mlmd synth detection writes one)")
+    parser.add_argument("--out", type=Path, required=True, help="folder for checkpoints, metrics and best.pt")
+    parser.add_argument("--epochs", type=int, default=60)
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--size", type=int, default=320, help="network input size (images are letterboxed)")
+    parser.add_argument("--crop", type=int, default=192, help="training window size; 0 for whole images")
+    parser.add_argument("--width", type=int, default=24, help="channels of the first stage (model size)")
+    parser.add_argument("--lr", type=float, default=0.002)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--limit", type=int, default=None, help="use only the first N training images")
+    parser.add_argument("--per-class", type=int, default=None, help="N images per class: limit = N x classes")
+    parser.add_argument("--eval-every", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from .learned.data import DatasetError, read_spec
+    from .learned.train import TrainConfig, train
+
+    try:
+        limit = args.limit
+        if args.per_class:
+            limit = args.per_class * len(read_spec(args.data).names)
+        cfg = TrainConfig(
+            data=str(args.data),
+            out=str(args.out),
+            epochs=args.epochs,
+            batch=args.batch,
+            size=args.size,
+            width=args.width,
+            crop=args.crop or None,
+            lr=args.lr,
+            seed=args.seed,
+            limit=limit,
+            eval_every=args.eval_every,
+            threads=args.threads,
+        )
+        metrics = train(cfg, progress=not args.quiet, resume=args.resume)
+    except DatasetError as exc:
+        print(f"mlmd train detector: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"weights": str(Path(args.out) / "best.pt"), **metrics}, indent=1))
+    return 0
+
+
+def setup_bench(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "data", type=Path, help="a data.yaml of `mlmd synth detection` (depth and truth beside it)"
+    )
+    parser.add_argument("--cell", type=Path, default=None, help="cell config (default: the simulated cell)")
+    parser.add_argument(
+        "--weights",
+        action="append",
+        default=[],
+        metavar="LABEL=PATH",
+        help="learned weights to bench, e.g. n5=run5/best.pt (repeatable; default: the shipped ones)",
+    )
+    parser.add_argument("--skip-opencv", action="store_true")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", type=Path, default=None, help="write the full report here")
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    import torch
+
+    from mlmd.components import ComponentContext
+    from mlmd.config import ConfigError, load_cell_config
+
+    from .bench import bench_detector, load_bench_set, model_size
+    from .learned.detector import SHIPPED, LearnedDetector
+    from .opencv_detector import OpenCVDetector
+
+    torch.set_num_threads(args.threads)
+    cell_path = args.cell or Path(__file__).resolve().parents[2] / "cell_configs" / "sim_cell.yaml"
+    try:
+        cell = load_cell_config(cell_path)
+    except ConfigError as exc:
+        print(f"mlmd bench detect: {exc}", file=sys.stderr)
+        return 2
+    images = load_bench_set(args.data, cell)
+    names = cell.class_names()
+    report: dict = {"data": str(args.data), "images": len(images), "threads": args.threads, "detectors": {}}
+    if not args.skip_opencv:
+        d = OpenCVDetector(ComponentContext(cell, {}, Path("."), "opencv"))
+        d.configure()
+        report["detectors"]["opencv"] = {"training_images": 0, **bench_detector(d, images, names)}
+    weights = dict(w.split("=", 1) for w in args.weights) if args.weights else {"shipped": str(SHIPPED)}
+    for label, path in weights.items():
+        d = LearnedDetector(
+            ComponentContext(cell, {"weights": path, "threads": args.threads}, Path("."), "learned")
+        )
+        d.configure()
+        entry = {"weights": path, **model_size(Path(path)), **bench_detector(d, images, names)}
+        report["detectors"][f"learned:{label}"] = entry
+    text = json.dumps(report, indent=1)
+    if args.json:
+        args.json.write_text(text)
+    for name, r in report["detectors"].items():
+        for cond in ("bright", "dim"):
+            if cond in r:
+                c = r[cond]
+                print(
+                    f"{name:22s} {cond:6s} mAP50 {c['map50']:.3f} mAP50-95 {c['map50_95']:.3f} "
+                    f"centre {c['centre_error_mm']['mean'] or float('nan'):.2f} mm "
+                    f"height {c['height_error_mm']['mean'] or float('nan'):.2f} mm "
+                    f"{c['latency_ms']['mean']:.1f} ms/scene"
+                )
+    return 0
 
 
 def register_all(register: Callable[..., None]) -> None:
     """Register every command of this plugin with ``register(path, help, setup, run)``."""
+    register(
+        ("train", "detector"),
+        "train the learned object detector on a YOLO-format dataset",
+        setup_train,
+        run_train,
+    )
+    register(
+        ("bench", "detect"),
+        "benchmark the detectors: mAP, centre and height error, size, speed",
+        setup_bench,
+        run_bench,
+    )

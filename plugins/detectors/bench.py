@@ -1,0 +1,129 @@
+"""``mlmd bench detect``: accuracy, geometry and speed of the detectors on a labelled set.
+
+The set is a detection dataset written by ``mlmd synth detection`` (RGB, depth, YOLO
+labels and ground-truth JSON with base-frame poses), every image of it. For each detector
+and lighting condition: mAP@0.5, mAP@0.5:0.95, AP@0.5 per class; the centre error (mm,
+in the base frame's xy plane) and the height error (mm, dragged objects) of detections
+matched to ground truth (same class, IoU >= 0.5); latency per scene on the set threads.
+The learned detector is run once per weights file given (5 and 20 images per class).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mlmd.config import CellConfig
+from mlmd.model import SceneCapture
+
+from .metrics import ImageResult, evaluate, iou_matrix
+
+YOLOV8N = {"params_m": 3.2, "gflops_640": 8.7}
+
+
+@dataclass(frozen=True)
+class BenchImage:
+    name: str
+    lighting: str
+    capture: SceneCapture
+    truth: list[Mapping]
+
+
+def load_bench_set(data_yaml: Path, cell: CellConfig) -> list[BenchImage]:
+    """Every image of a synthetic detection set with its depth and ground truth."""
+    root = Path(data_yaml).parent
+    k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
+    out = []
+    for image in sorted((root / "images").glob("*/*.png")):
+        split = image.parent.name
+        depth = cv2.imread(str(root / "depth" / split / image.name), cv2.IMREAD_UNCHANGED)
+        truth = json.loads((root / "truth" / split / f"{image.stem}.json").read_text())
+        rgb = cv2.cvtColor(cv2.imread(str(image)), cv2.COLOR_BGR2RGB)
+        lighting = truth.get("look", {}).get("lighting") or ("dim" if "dim" in image.stem else "bright")
+        objects = [o for o in truth["objects"] if o["box"] is not None]
+        out.append(BenchImage(image.stem, lighting, SceneCapture(rgb, depth, k, pose), objects))
+    return out
+
+
+def bench_detector(detector, images: list[BenchImage], names: tuple[str, ...]) -> dict:
+    """Metrics of one detector over ``images``, overall and per lighting condition."""
+    per_image = []
+    for item in images:
+        start = time.perf_counter()
+        scene = detector.detect(item.capture)
+        per_image.append((item, scene, time.perf_counter() - start))
+    report = {"all": _summarise(per_image, names)}
+    for lighting in ("bright", "dim"):
+        subset = [p for p in per_image if p[0].lighting == lighting]
+        if subset:
+            report[lighting] = _summarise(subset, names)
+    return report
+
+
+def _summarise(per_image, names: tuple[str, ...]) -> dict:
+    index = {n: i for i, n in enumerate(names)}
+    results, centre_mm, height_mm = [], [], []
+    for item, scene, _ in per_image:
+        boxes = np.array([o.box for o in scene.objects], float).reshape(-1, 4)
+        gt_boxes = np.array([o["box"] for o in item.truth], float).reshape(-1, 4)
+        gt_classes = np.array([index.get(o["class_name"], -1) for o in item.truth], int)
+        classes = np.array([index.get(o.class_name, -1) for o in scene.objects], int)
+        scores = np.array([o.score for o in scene.objects], float)
+        results.append(ImageResult(boxes, scores, classes, gt_boxes, gt_classes))
+        ious = iou_matrix(gt_boxes, boxes)
+        for g, truth in enumerate(item.truth):
+            same = np.where(classes == gt_classes[g], ious[g], 0.0) if len(boxes) else np.zeros(0)
+            if len(same) == 0 or same.max() < 0.5:
+                continue
+            obj = scene.objects[int(np.argmax(same))]
+            tx, ty, tz = truth["position"]
+            centre_mm.append(1000.0 * float(np.hypot(obj.position[0] - tx, obj.position[1] - ty)))
+            if truth["category"] == "dragged":
+                height_mm.append(1000.0 * abs(obj.height - tz))
+    metrics = evaluate(results, names)
+    latency = [t for *_, t in per_image]
+
+    def stats(values: list[float]) -> dict:
+        if not values:
+            return {"mean": None, "p95": None, "max": None, "n": 0}
+        v = np.array(values)
+        return {
+            "mean": float(v.mean()),
+            "p95": float(np.percentile(v, 95)),
+            "max": float(v.max()),
+            "n": len(v),
+        }
+
+    return {
+        "images": len(per_image),
+        **metrics,
+        "centre_error_mm": stats(centre_mm),
+        "height_error_mm": stats(height_mm),
+        "latency_ms": {
+            "mean": 1000 * float(np.mean(latency)),
+            "p95": 1000 * float(np.percentile(latency, 95)),
+        },
+    }
+
+
+def model_size(weights: Path) -> dict:
+    """Parameters (M) and GFLOPs at the network's input and at 640 of a weights file."""
+    import torch
+
+    from .learned.model import Detector, count_flops, count_parameters
+
+    state = torch.load(weights, map_location="cpu", weights_only=False)
+    model = Detector(len(state["names"]), width=int(state["width"]), reg_max=int(state["reg_max"]))
+    return {
+        "params_m": count_parameters(model) / 1e6,
+        "input_size": int(state["size"]),
+        "gflops_at_input": count_flops(model, int(state["size"])) / 1e9,
+        "gflops_640": count_flops(model, 640) / 1e9,
+        "yolov8n": YOLOV8N,
+    }

@@ -1,0 +1,153 @@
+"""The detector ``learned``: the trained network finds boxes and classes in RGB, the
+shared geometry measures each box's object from depth (eq. 2, base frame, footprint).
+
+Settings (``stages.detector.settings``), all optional:
+
+``weights`` (the shipped ``weights/learned.pt``)
+    a ``best.pt`` written by ``mlmd train detector``.
+``conf`` (0.25), ``iou`` (0.6)
+    score threshold and NMS overlap.
+``threads`` (2)
+    torch CPU threads.
+``min_height_mm`` (5)
+    as for the ``opencv`` detector.
+
+Where a box holds no depth (a demo frame, a hole), the object is put on the table plane
+through the box centre with its catalogue height, since nothing better is known.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mlmd.camera import pixel_on_plane, project
+from mlmd.components import Component, ComponentContext
+from mlmd.config import ConfigError
+from mlmd.model import Category, DetectedObject, DetectedScene, SceneCapture
+from mlmd.shapes import shape_of
+
+from .. import geometry
+from ..categories import category_of
+from ..settings import SettingsReader
+
+SHIPPED = Path(__file__).resolve().parent.parent / "weights" / "learned.pt"
+
+
+class LearnedDetector(Component):
+    """The trained anchor-free detector plus depth geometry."""
+
+    def __init__(self, context: ComponentContext) -> None:
+        self.cell = context.cell
+        read = SettingsReader(context, "stages.detector.settings")
+        self.weights = Path(read.text("weights", str(SHIPPED)) or SHIPPED)
+        self.conf = read.number("conf", 0.25, low=0.0, high=1.0)
+        self.iou = read.number("iou", 0.6, low=0.0, high=1.0)
+        self.threads = read.integer("threads", 2, low=1)
+        self.geometry = geometry.Settings(min_height=read.number("min_height_mm", 5.0, low=0.5) / 1000.0)
+        read.done()
+        self.model = None
+        self.names: tuple[str, ...] = ()
+        self.size = 320
+
+    def configure(self) -> None:
+        import torch
+
+        from .model import Detector
+
+        where = self.cell.source or "cell config"
+        if not self.weights.is_file():
+            raise ConfigError(where, "stages.detector.settings.weights", f"no weights file at {self.weights}")
+        state = torch.load(self.weights, map_location="cpu", weights_only=False)
+        names = tuple(state["names"])
+        unknown = [n for n in names if n not in self.cell.classes]
+        if unknown:
+            raise ConfigError(
+                where,
+                "classes",
+                f"the detector's weights ({self.weights.name}) know {', '.join(unknown)}, which the classes "
+                "table does not list; add them (with their category) or train on this cell's classes",
+            )
+        model = Detector(len(names), width=int(state["width"]), reg_max=int(state["reg_max"]))
+        model.load_state_dict({k: v.float() for k, v in state["model"].items()})
+        model.eval()
+        torch.set_num_threads(self.threads)
+        self.model, self.names, self.size = model, names, int(state["size"])
+
+    def boxes(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Boxes (N, 4) in the capture's pixels, scores and class indices."""
+        from ..learned.data import letterbox
+        from .infer import predict
+
+        if self.model is None:
+            self.configure()
+        image, scale = letterbox(rgb, self.size)
+        boxes, scores, classes = predict(self.model, [image], self.conf, self.iou)[0]
+        return boxes / scale, scores, classes
+
+    def detect(self, capture: SceneCapture) -> DetectedScene:
+        boxes, scores, classes = self.boxes(capture.rgb)
+        table_z = self.cell.table.height
+        heights = geometry.height_map(capture, table_z, self.cell.camera.depth_unit_m)
+        regions = geometry.segment(heights, capture, table_z, self.geometry)
+        level = geometry.table_grey(capture, heights)
+        objects = []
+        for box, score, cls in zip(boxes, scores, classes, strict=True):
+            name = self.names[int(cls)]
+            category = category_of(self.cell.classes, name)
+            region = _region_in(box, regions)
+            m = geometry.measure(region, capture, heights, table_z, level, self.geometry) if region else None
+            if m is None:
+                objects.append(self._flat(box, name, category, float(score), capture))
+            else:
+                box_t = tuple(float(v) for v in box)
+                objects.append(
+                    geometry.detected_object(m, name, category, score, capture, table_z, self.geometry, box_t)
+                )
+        objects.sort(key=lambda o: (o.pixel_centre[1], o.pixel_centre[0]))
+        return DetectedScene(capture=capture, objects=tuple(objects))
+
+    def _flat(
+        self, box, name: str, category: Category, score: float, capture: SceneCapture
+    ) -> DetectedObject:
+        k, pose, table_z = capture.intrinsics, capture.camera_pose, self.cell.table.height
+        try:
+            shape = shape_of(name)
+            height, size = shape.height, shape.extent()
+        except KeyError:
+            height, size = 0.0, (0.0, 0.0)
+        if category == Category.BASE:
+            height = 0.0
+        centre = np.array([[(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]])
+        # the box's centre sees the object about halfway up its sides
+        mid = pixel_on_plane(centre, table_z + height / 2, k, pose)[0]
+        position = (float(mid[0]), float(mid[1]), table_z + height)
+        u, v, _ = project(np.array([position]), k, pose)[0]
+        box_t = tuple(float(b) for b in box)
+        return DetectedObject(
+            class_name=name,
+            category=category,
+            score=score,
+            box=box_t,  # type: ignore[arg-type]
+            pixel_centre=(float(u), float(v)),
+            position=position,
+            height=float(height),
+            size=size,
+            yaw=0.0,
+            crop=geometry.crop(capture.rgb, box_t, self.geometry.crop_margin),  # type: ignore[arg-type]
+        )
+
+
+def _region_in(box, regions: list[geometry.Region]) -> geometry.Region | None:
+    """The region most of whose pixels lie in ``box`` and that fills it most."""
+    x1, y1, x2, y2 = box
+    best, best_count = None, 0
+    for r in regions:
+        inside = (r.cols >= x1) & (r.cols < x2) & (r.rows >= y1) & (r.rows < y2)
+        count = int(inside.sum())
+        if count > best_count and count >= 0.5 * len(r.rows):
+            best, best_count = r, count
+    if best is None:
+        return None
+    return best

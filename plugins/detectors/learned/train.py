@@ -1,0 +1,160 @@
+"""Training the learned detector on a YOLO-format dataset, with resumable checkpoints.
+
+Every epoch writes ``last.pt`` (model, optimiser, epoch, settings) into the output
+folder; ``resume=True`` continues from it. The best model on the validation split by
+mAP@0.5:0.95 is kept as ``best.pt`` (weights and class names only, what the detector
+loads). A plain progress bar goes to stderr and one JSON line of metrics per evaluated
+epoch to ``metrics.jsonl``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..metrics import ImageResult, evaluate
+from .data import augment, load_split, read_spec
+from .infer import predict, to_tensor
+from .loss import DetectionLoss
+from .model import Detector, anchor_points, flatten
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    data: str
+    out: str
+    epochs: int = 60
+    batch: int = 8
+    size: int = 320
+    width: int = 24
+    crop: int | None = 192  # training windows (px of the network input); None: whole images
+    lr: float = 0.002
+    seed: int = 0
+    limit: int | None = None  # the first N training images (by name), for small-data runs
+    eval_every: int = 5
+    threads: int = 2
+
+
+def bar(done: int, total: int, text: str, start: float) -> None:
+    filled = int(30 * done / max(total, 1))
+    sys.stderr.write(
+        f"\r[{'#' * filled}{'.' * (30 - filled)}] {done}/{total} {text} {time.monotonic() - start:.0f} s"
+    )
+    if done >= total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def evaluate_model(model: Detector, samples, names) -> dict:
+    results = []
+    for i in range(0, len(samples), 8):
+        chunk = samples[i : i + 8]
+        for s, (boxes, scores, classes) in zip(
+            chunk, predict(model, [s.image for s in chunk], conf=0.01), strict=True
+        ):
+            results.append(ImageResult(boxes, scores, classes, s.boxes[:, 1:], s.boxes[:, 0].astype(int)))
+    return evaluate(results, names)
+
+
+def train(cfg: TrainConfig, progress: bool = True, resume: bool = False) -> dict:
+    """Train (or resume) and return the last evaluation's metrics."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = read_spec(Path(cfg.data))
+    train_set = load_split(spec.train, spec.names, cfg.size, cfg.limit)
+    val_set = load_split(spec.val, spec.names, cfg.size)
+    model = Detector(len(spec.names), width=cfg.width)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=5e-4)
+    steps_per_epoch = math.ceil(len(train_set) / cfg.batch)
+    total_steps = cfg.epochs * steps_per_epoch
+    warmup = min(3 * steps_per_epoch, total_steps // 5)
+
+    def lr_at(step: int) -> float:
+        if step < warmup:
+            return cfg.lr * (step + 1) / warmup
+        return cfg.lr * (
+            0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(total_steps - warmup, 1)))
+        )
+
+    start_epoch, best, metrics = 0, -1.0, {}
+    last = out / "last.pt"
+    if resume and last.is_file():
+        state = torch.load(last, weights_only=False)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        start_epoch, best = state["epoch"], state["best"]
+    loss_fn = DetectionLoss(len(spec.names), model.reg_max)
+    for epoch in range(start_epoch, cfg.epochs):
+        model.train()
+        rng = np.random.default_rng([cfg.seed, epoch])
+        order = rng.permutation(len(train_set))
+        t0 = time.monotonic()
+        sums = {"box": 0.0, "cls": 0.0, "dfl": 0.0}
+        for step in range(steps_per_epoch):
+            idx = order[step * cfg.batch : (step + 1) * cfg.batch]
+            views = [augment(train_set[i], rng, cfg.crop) for i in idx]
+            images = to_tensor([np.ascontiguousarray(v[0]) for v in views])
+            targets = torch.from_numpy(
+                np.concatenate([np.column_stack([np.full(len(v[1]), j), v[1]]) for j, v in enumerate(views)])
+            ).float()
+            for group in opt.param_groups:
+                group["lr"] = lr_at(epoch * steps_per_epoch + step)
+            box_logits, cls_logits, sizes = flatten(model(images))
+            points, strides = anchor_points(sizes)
+            loss, parts = loss_fn(box_logits, cls_logits, points, strides, targets)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            for k in sums:
+                sums[k] += parts[k]
+            if progress:
+                text = f"epoch {epoch + 1}/{cfg.epochs} " + " ".join(
+                    f"{k} {v / (step + 1):.3f}" for k, v in sums.items()
+                )
+                bar(step + 1, steps_per_epoch, text, t0)
+        record = {"epoch": epoch + 1, **{f"loss_{k}": v / steps_per_epoch for k, v in sums.items()}}
+        if (epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs:
+            metrics = evaluate_model(model, val_set, spec.names)
+            record.update({"map50": metrics["map50"], "map50_95": metrics["map50_95"]})
+            if metrics["map50_95"] > best:
+                best = metrics["map50_95"]
+                save_weights(model, spec.names, cfg, out / "best.pt")
+            if progress:
+                sys.stderr.write(
+                    f"  val mAP@0.5 {metrics['map50']:.3f} mAP@0.5:0.95 {metrics['map50_95']:.3f}\n"
+                )
+        with (out / "metrics.jsonl").open("a") as f:
+            f.write(json.dumps(record) + "\n")
+        torch.save(
+            {"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1, "best": best},
+            last,
+        )
+    if not (out / "best.pt").is_file():
+        save_weights(model, spec.names, cfg, out / "best.pt")
+    return metrics
+
+
+def save_weights(model: Detector, names, cfg: TrainConfig, path: Path) -> None:
+    """What the detector loads: the state dict, class names and network settings (fp16)."""
+    state = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    torch.save(
+        {
+            "model": state,
+            "names": list(names),
+            "width": model.width,
+            "reg_max": model.reg_max,
+            "size": cfg.size,
+            "train": asdict(cfg),
+        },
+        path,
+    )
