@@ -10,6 +10,7 @@ once with a stage that hangs and restarted without:
 * ``MLMD_TEST_CONFIDENCE=0.3``: the classifier's top probability;
 * ``MLMD_TEST_FAIL=DETECT``: the stage whose component raises a StageError;
 * ``MLMD_TEST_LOG=/path``: where the backend appends one line per execution attempt;
+* ``MLMD_TEST_MOVE_S=4``: the duration of each of the planner's two moves (default 1 s);
 * ``MLMD_TEST_TEMPLATES=0``: register no task templates (to use the real ones).
 """
 
@@ -184,7 +185,7 @@ class SlowPlanner(Component):
 
     def plan(self, actions: ActionSequence, scene: DetectedScene) -> Plan:
         _pause("PLAN")
-        t = np.linspace(0.0, 1.0, 11)
+        t = np.linspace(0.0, float(os.environ.get("MLMD_TEST_MOVE_S", "1.0")), 11)
         q0 = np.array([0.0, 0.0, 0.0, 0.0, np.pi / 2, 0.0])
         q1 = q0 + np.array([0.2, 0.1, -0.1, 0.0, 0.0, 0.0])
         path = q0 + np.outer(t, q1 - q0)
