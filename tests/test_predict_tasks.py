@@ -1,7 +1,7 @@
 """The grounded predictor on scenes built from the synthetic cell's ground truth (no rendering).
 
-A job is drawn with the synthetic cell's layouts (:func:`make_job`: the demo's objects and
-transfers, the current scene, its goals); its detections are built from the truth (crops
+A job is drawn with the synthetic cell's layouts (the demo's objects and transfers, the
+current scene, its goals); its detections are built from the truth (crops
 are patches of each object's colour), the observed demo's key frames from the transfers,
 and the prompt by the real task template. The steps are then played back kinematically
 (the part follows the cup, lands on what is under it) and judged by the synthetic goals.
@@ -102,35 +102,32 @@ def observed_of(layout) -> ObservedDemo:
 
 @dataclass
 class Case:
-    """One drawn job: its layout, current scene (placed objects), detections, demo, prompt."""
+    """One drawn job: its layout, current scene (placed objects), detections, demo, prompt, goals."""
 
     task: int
     seed: int
-    job: object
+    layout: object
+    objects: tuple
     scene: DetectedScene
     observed: ObservedDemo
     prompt: object
     goals: tuple
 
-    @property
-    def objects(self):
-        return self.job.scene_objects
-
 
 @functools.lru_cache(maxsize=64)
 def make_case(task: int, seed: int, moved: bool | None = None) -> Case:
-    from mlmd_plugins.synthetic.job import make_job
-    from mlmd_plugins.synthetic.layouts import goals
+    from mlmd_plugins.synthetic.layouts import current_scene, goals, make_layout
     from mlmd_plugins.tasks.templates import ALL_TASKS
 
-    job = make_job(task, seed, "bright", CELL, moved)
-    layout = job.script.layout
-    scene = scene_of(job.scene_objects)
+    rng = np.random.default_rng([seed, task, 99])
+    layout = make_layout(task, rng)
+    objects = current_scene(layout, rng, bool(rng.random() < 0.5) if moved is None else moved)
+    scene = scene_of(objects)
     observed = observed_of(layout)
     template = next(t for t in ALL_TASKS if t.task == task)()
     request = JobRequest(f"t{task}-{seed}", Path("."), nouns=layout.nouns)
     prompt = template.fill(observed, scene, request)
-    return Case(task, seed, job, scene, observed, prompt, goals(layout, job.scene_objects))
+    return Case(task, seed, layout, objects, scene, observed, prompt, goals(layout, objects))
 
 
 def grounded():
@@ -189,7 +186,7 @@ def judge(case: Case, steps) -> bool:
 @pytest.mark.parametrize("moved", [False, True])
 def test_each_task_reaches_its_goal(task: int, moved: bool) -> None:
     predictor = grounded()
-    for seed in range(4):
+    for seed in range(12):
         case = make_case(task, seed, moved)
         actions = predictor.predict(case.prompt, case.scene, case.observed)
         assert actions.task == task and actions.predictor == "grounded"
@@ -229,9 +226,9 @@ def test_same_shape_parts_do_not_overlap_in_the_container() -> None:
 def test_rearrange_moves_the_occupant_first_to_a_free_spot() -> None:
     case = make_case(2, 4, moved=False)
     steps = grounded().predict(case.prompt, case.scene, case.observed).steps
-    occupant = case.job.script.layout.occupant
+    occupant = case.layout.occupant
     ids = [case.objects[s.object_index].id for s in steps]
-    spot = case.job.script.layout.transfers[0].target
+    spot = case.layout.transfers[0].target
     # the occupant leaves before the object whose spot it sits on arrives
     assert ids.index(occupant.id) < ids.index(spot.id)
     first = steps[ids.index(occupant.id)]
@@ -244,7 +241,7 @@ def test_rearrange_moves_the_occupant_first_to_a_free_spot() -> None:
 def test_follow_motion_visits_every_position_in_order() -> None:
     case = make_case(4, 2)
     steps = grounded().predict(case.prompt, case.scene, case.observed).steps
-    transfers = case.job.script.layout.transfers
+    transfers = case.layout.transfers
     assert len(steps) == len(transfers)
     for step, t in zip(steps, transfers, strict=True):
         assert step.place.position[:2] == pytest.approx((t.target.x, t.target.y), abs=1e-9)
@@ -258,7 +255,7 @@ def test_pick_in_order_visits_both_containers_then_comes_home() -> None:
     case = make_case(6, 5, moved=True)
     steps = grounded().predict(case.prompt, case.scene, case.observed).steps
     assert [s.target for s in steps] == ["first container", "second container", "initial container"]
-    order = case.job.script.layout.container_order
+    order = case.layout.container_order
     by_id = {o.id: o for o in case.objects}
     from mlmd_plugins.synthetic.scene import inside
 
