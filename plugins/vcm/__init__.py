@@ -34,6 +34,11 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="dataset: <data>/<video_type>/<name>.mp4 (+ manifest.csv)")
     parser.add_argument("--out", type=Path, required=True, help="run folder: checkpoints, metrics, vcm.pt")
     parser.add_argument("--per-type", type=int, default=None, help="use at most N videos of each type")
+    parser.add_argument(
+        "--include-test-rows",
+        action="store_true",
+        help="also train on rows the manifest marks 'test' (when the test set is another dataset)",
+    )
     parser.add_argument("--val-fraction", type=float, default=0.2)
     parser.add_argument("--epochs", type=int, default=60)
     parser.add_argument("--batch-size", type=int, default=8)
@@ -71,12 +76,14 @@ def settings_from_args(args: argparse.Namespace):
     )
 
 
-def training_items(data: Path, per_type: int | None, val_fraction: float, seed: int):
-    """The (train, validation) videos of a dataset: manifest ``test`` rows held out,
-    optionally subsampled, then split by type and lighting."""
+def training_items(
+    data: Path, per_type: int | None, val_fraction: float, seed: int, include_test_rows: bool = False
+):
+    """The (train, validation) videos of a dataset: manifest ``test`` rows held out
+    (unless ``include_test_rows``), optionally subsampled, then split by type and lighting."""
     from .dataset import scan, split, subsample
 
-    items = [it for it in scan(data) if it.split != "test"]
+    items = [it for it in scan(data) if include_test_rows or it.split != "test"]
     if per_type is not None:
         items = subsample(items, per_type, seed)
     return split(items, val_fraction, seed)
@@ -89,7 +96,9 @@ def run_train(args: argparse.Namespace) -> int:
 
     try:
         settings = settings_from_args(args)
-        tr, val = training_items(args.data, args.per_type, args.val_fraction, args.seed)
+        tr, val = training_items(
+            args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
+        )
         command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:])
         metrics = train(
             tr, val, settings, args.out, resume=not args.restart, progress=not args.quiet, command=command

@@ -180,8 +180,10 @@ def run_bench(args: argparse.Namespace) -> int:
             if weights is None:
                 if args.train is None:
                     raise ValueError(f"regime {r}: give --weights-{r.lower()} or a --train dataset")
+                if args.train.resolve() == args.test.resolve():
+                    raise ValueError("--train and --test are the same dataset; the test set must be held out")
                 settings = TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads)
-                tr, val = training_items(args.train, REGIMES[r], settings.val_fraction, args.seed)
+                tr, val = training_items(args.train, REGIMES[r], settings.val_fraction, args.seed, True)
                 run = args.out / r
                 metrics = train(tr, val, settings, run, progress=not args.quiet)
                 weights = run / "vcm.pt"

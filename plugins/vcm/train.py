@@ -160,7 +160,7 @@ def train(
     progress: bool = True,
     command: str = "",
     max_steps: int | None = None,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] | None = None,
 ) -> dict:
     """Train, early-stop, calibrate and export; returns the metrics (also in metrics.json).
 
@@ -169,6 +169,7 @@ def train(
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    log = log or (lambda text: print(text, flush=True))
     torch.set_num_threads(settings.threads)
     torch.manual_seed(settings.seed)
     bar = Bar(progress)
