@@ -27,15 +27,18 @@ from mlmd.shapes import shape_of
 RELEASE_GAP_M = 0.002
 #: footprints are grown by this much around their outline (m): detection error
 FOOTPRINT_MARGIN_M = 0.002
-#: parts set into a container keep this far from its walls and from each other (m)
-CONTAINER_CLEARANCE_M = 0.003
+#: parts set into a container keep this far from its walls and from each other (m): more
+#: than the planner's collision padding (4 mm by default), which the carried part must clear
+CONTAINER_CLEARANCE_M = 0.006
 #: free table spots keep this far from every other footprint and target spot (m)
 TABLE_CLEARANCE_M = 0.012
 #: the table region a free spot may use: inside the camera's view and the robot's reach (m)
 FREE_X = (0.25, 0.55)
 FREE_Y = (-0.25, 0.25)
-#: the grid free spots and container slots are searched on (m)
+#: the grid free table spots are searched on (m)
 GRID_M = 0.005
+#: the finer grid container slots are searched on (m): parts fit there with millimetres to spare
+SLOT_GRID_M = 0.002
 
 
 def wrap(angle: float) -> float:
@@ -78,8 +81,9 @@ class Footprint:
     hull: np.ndarray
 
     @staticmethod
-    def of(obj: DetectedObject, margin: float = FOOTPRINT_MARGIN_M) -> Footprint:
-        outline = shape_of(obj.class_name).outline * scale_of(obj)
+    def of(obj: DetectedObject, margin: float = FOOTPRINT_MARGIN_M, min_scale: float = 0.0) -> Footprint:
+        """``min_scale``: never smaller than this times the catalogue outline."""
+        outline = shape_of(obj.class_name).outline * max(scale_of(obj), min_scale)
         r = np.linalg.norm(outline, axis=1, keepdims=True)
         grown = outline * (1.0 + margin / np.maximum(r, 1e-9))
         return Footprint(grown, convex_hull(grown))
@@ -116,9 +120,10 @@ def container_floor(container: DetectedObject) -> float:
     return object_bottom(container) + shape_of(container.class_name).floor
 
 
-def container_region(container: DetectedObject) -> np.ndarray:
-    """The inner outline of a container's floor in the base frame (scaled as detected)."""
-    inner = shape_of(container.class_name).inner_outline() * scale_of(container)
+def container_region(container: DetectedObject, max_scale: float = math.inf) -> np.ndarray:
+    """The inner outline of a container's floor in the base frame (scaled as detected,
+    at most ``max_scale`` times the catalogue's)."""
+    inner = shape_of(container.class_name).inner_outline() * min(scale_of(container), max_scale)
     c, s = math.cos(container.yaw), math.sin(container.yaw)
     return inner @ np.array([[c, -s], [s, c]]).T + np.asarray(container.position[:2])
 
@@ -153,27 +158,37 @@ def container_slots(
     container: DetectedObject,
     parts: Sequence[DetectedObject],
     obstacles: Sequence[np.ndarray] = (),
+    tool_clearance: float = 0.0,
 ) -> list[tuple[float, float, float]] | None:
     """A pose (x, y, yaw) for each of ``parts`` inside ``container``, every footprint within
-    the floor and clear of the others and of ``obstacles`` (hulls already in it).
+    the floor and clear of the others and of ``obstacles`` (hulls already in it), and every
+    centre (where the tool comes down) ``tool_clearance`` from the walls.
 
     One part goes to the centre; several are spread out, each as far from those placed
     before as it fits, the first in a corner. None when they do not all fit.
     """
-    region = container_region(container)
+    # The planner models parts and containers at their catalogue size: a slot must suit
+    # both that model and the detected sizes, so the larger part and smaller container win.
+    region = container_region(container, max_scale=1.0)
     c, s = math.cos(container.yaw), math.sin(container.yaw)
     to_local = np.array([[c, s], [-s, c]])  # base -> container frame
-    local = (region - np.asarray(container.position[:2])) @ to_local.T
-    half = np.abs(local).max(axis=0) - CONTAINER_CLEARANCE_M
     centre = np.asarray(container.position[:2], float)
-    axis = np.arange(-half[0], half[0] + 1e-9, GRID_M), np.arange(-half[1], half[1] + 1e-9, GRID_M)
-    grid = np.array([(u, v) for u in axis[0] for v in axis[1]])
+    inner_half = np.abs((region - centre) @ to_local.T).max(axis=0)
+    half = inner_half - CONTAINER_CLEARANCE_M
+    reach = inner_half - tool_clearance
+    if np.any(reach < 0):
+        return None
+    steps = [
+        np.arange(-np.floor(r / SLOT_GRID_M), np.floor(r / SLOT_GRID_M) + 1) * SLOT_GRID_M for r in reach
+    ]
+    grid = np.array([(u, v) for u in steps[0] for v in steps[1]])
     world = grid @ to_local + centre  # container frame -> base
     placed: list[np.ndarray] = list(obstacles)
     centres: list[np.ndarray] = [h.mean(axis=0) for h in obstacles]
     out: list[tuple[float, float, float]] = []
     for part in parts:
-        foot = Footprint.of(part, 0.0)
+        foot = Footprint.of(part, 0.0, min_scale=1.0)
+        hulls = [(yaw, foot.placed(0.0, 0.0, yaw)) for yaw in _yaw_options(part.yaw, container.yaw)]
         if centres:
             d = np.min(np.linalg.norm(world[:, None, :] - np.array(centres)[None], axis=2), axis=1)
             order = np.argsort(-d, kind="stable")
@@ -181,26 +196,28 @@ def container_slots(
             order = np.argsort(np.linalg.norm(grid, axis=1), kind="stable")
         else:
             order = np.argsort(-(grid[:, 0] + grid[:, 1]), kind="stable")
-        slot = None
-        for k in order:
-            x, y = world[k]
-            for yaw in _yaw_options(part.yaw, container.yaw):
-                hull = foot.placed(x, y, yaw)
-                inner = (hull - centre) @ to_local.T
-                if np.any(np.abs(inner) > half):
-                    continue
-                if any(hulls_overlap(hull, other, CONTAINER_CLEARANCE_M) for other in placed):
-                    continue
-                slot = (float(x), float(y), float(yaw))
-                placed.append(hull)
-                centres.append(np.array([x, y]))
-                break
-            if slot is not None:
-                break
+        slot = _first_fit(order, world, hulls, centre, to_local, half, placed)
         if slot is None:
             return None
-        out.append(slot)
+        x, y, yaw, hull = slot
+        placed.append(hull)
+        centres.append(np.array([x, y]))
+        out.append((x, y, yaw))
     return out
+
+
+def _first_fit(order, world, hulls, centre, to_local, half, placed):
+    """The first grid point (in ``order``) and yaw where the hull fits; None if nowhere."""
+    for k in order:
+        x, y = world[k]
+        for yaw, hull0 in hulls:
+            hull = hull0 + np.array([x, y])
+            if np.any(np.abs((hull - centre) @ to_local.T) > half):
+                continue
+            if any(hulls_overlap(hull, other, CONTAINER_CLEARANCE_M) for other in placed):
+                continue
+            return float(x), float(y), float(yaw), hull
+    return None
 
 
 # --------------------------------------------------------------------------- the table

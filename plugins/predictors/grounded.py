@@ -17,7 +17,10 @@ What each task's prompt holds (see the task templates) and what the steps do:
 6. "Put the {dragged object} into {base object}, then {base object}, finally restore it
    into its initial container.": the initial container is the one holding it now.
 
-Anything it cannot ground raises :class:`StageError` with the reason.
+Anything it cannot ground raises :class:`StageError` with the reason. Setting
+(``stages.predictor.settings``): ``tool_clearance_m``, how far the tool's axis keeps from a
+container's walls when it sets a part down inside (the tool's radius plus the planner's
+padding; default 0.018).
 """
 
 from __future__ import annotations
@@ -58,6 +61,9 @@ from .grounding import expect_category, ground_object, ground_segment, object_im
 
 #: an object within this distance (m) of its target is left where it is (task 2)
 IN_PLACE_M = 0.003
+#: where the tool comes down into a container, its axis keeps this far from the walls (m):
+#: the suction shaft's radius (12 mm) and the planner's collision padding (4 mm), and 2 mm
+TOOL_CLEARANCE_M = 0.018
 #: a target spot counts as occupied when another footprint comes this close to it (m)
 SPOT_GAP_M = 0.004
 
@@ -75,9 +81,10 @@ class _Tracked:
 class _Steps:
     """The steps being built and where every scene object stands after them."""
 
-    def __init__(self, scene: DetectedScene, table_z: float) -> None:
+    def __init__(self, scene: DetectedScene, table_z: float, tool_clearance: float) -> None:
         self.scene = scene
         self.table_z = table_z
+        self.tool_clearance = tool_clearance
         self.at = {
             i: _Tracked(o.position[0], o.position[1], o.position[2], o.yaw)
             for i, o in enumerate(scene.objects)
@@ -126,7 +133,7 @@ class _Steps:
         objects = self.objects_now()
         box = objects[container]
         obstacles = [self.hull(k) for k in self.contents(container, without=parts)]
-        slots = container_slots(box, [objects[i] for i in parts], obstacles)
+        slots = container_slots(box, [objects[i] for i in parts], obstacles, self.tool_clearance)
         if slots is None:
             names = ", ".join(objects[i].class_name for i in parts)
             raise StageError(
@@ -142,13 +149,15 @@ class GroundedPredictor(Component):
     name = "grounded"
 
     def __init__(self, context: ComponentContext) -> None:
-        if context.settings:
-            raise ConfigError(
-                context.cell.source,
-                f"stages.predictor.settings.{next(iter(context.settings))}",
-                "the grounded predictor takes no settings",
-            )
         self.table_z = float(context.cell.table.height)
+        self.tool_clearance = TOOL_CLEARANCE_M
+        for key, value in context.settings.items():
+            where = f"stages.predictor.settings.{key}"
+            if key != "tool_clearance_m":
+                raise ConfigError(context.cell.source, where, "unknown setting; expected tool_clearance_m")
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 0.05:
+                raise ConfigError(context.cell.source, where, f"expected metres in [0, 0.05), got {value!r}")
+            self.tool_clearance = float(value)
 
     def predict(self, prompt: Prompt, scene: DetectedScene, observed: ObservedDemo) -> ActionSequence:
         """The steps of ``prompt``'s task in ``scene``; StageError says what cannot be grounded."""
@@ -162,7 +171,7 @@ class GroundedPredictor(Component):
         }
         if prompt.task not in tasks:
             raise StageError(f"the grounded predictor knows tasks {sorted(tasks)}, not task {prompt.task}")
-        steps = _Steps(scene, self.table_z)
+        steps = _Steps(scene, self.table_z, self.tool_clearance)
         tasks[prompt.task](prompt, scene, observed, steps)
         return ActionSequence(prompt.task, tuple(steps.steps), self.name)
 
