@@ -1,0 +1,64 @@
+"""Ship a trained ``best.pt`` as the detector's default weights, with its manifest.
+
+    python -m mlmd_plugins.detectors.ship RUN_DIR --command "mlmd train detector ..." \
+        --train-images 200 --note "..."
+
+copies RUN_DIR/best.pt to weights/learned.pt and writes weights/manifest.json: the exact
+command and seed, the training-set size, the run's last validation metrics, the file's
+sha256, size and parameter count (the manifest test checks them against the file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import torch
+
+from .learned.model import Detector, count_flops, count_parameters
+
+WEIGHTS = Path(__file__).resolve().parent / "weights"
+
+
+def ship(run: Path, command: str, train_images: int, note: str = "") -> Path:
+    target = WEIGHTS / "learned.pt"
+    WEIGHTS.mkdir(exist_ok=True)
+    shutil.copyfile(run / "best.pt", target)
+    state = torch.load(target, map_location="cpu", weights_only=False)
+    model = Detector(len(state["names"]), width=int(state["width"]), reg_max=int(state["reg_max"]))
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
+    evaluated = [x for x in lines if "map50" in x]
+    entry = {
+        "command": command,
+        "seed": state["train"]["seed"],
+        "train": state["train"],
+        "train_images": train_images,
+        "epochs_run": lines[-1]["epoch"] if lines else 0,
+        "validation": evaluated[-1] if evaluated else None,
+        "sha256": hashlib.sha256(target.read_bytes()).hexdigest(),
+        "bytes": target.stat().st_size,
+        "parameters": count_parameters(model),
+        "gflops_at_input": count_flops(model, int(state["size"])) / 1e9,
+        "names": state["names"],
+        "note": note,
+    }
+    manifest = {"weights": {target.name: entry}}
+    (WEIGHTS / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    return target
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--command", required=True)
+    parser.add_argument("--train-images", type=int, required=True)
+    parser.add_argument("--note", default="")
+    args = parser.parse_args()
+    print(ship(args.run, args.command, args.train_images, args.note))
+
+
+if __name__ == "__main__":
+    main()
