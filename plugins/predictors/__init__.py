@@ -1,5 +1,6 @@
 """Action predictors (issue 8): the "grounded" predictor for the six tasks, the paper's
-baseline "vima_oneshot".
+baseline "vima_oneshot", and ``mlmd bench tasks``
+(the paper's Table IV in the simulated cell).
 
 Heavy modules (OpenCV, Drake, the synthetic renderer) are imported inside the factories
 and the command, so that ``mlmd --help`` stays fast.
@@ -26,3 +27,25 @@ def _vima_oneshot(context):
 def register_predictors(register):
     register("grounded", _grounded)
     register("vima_oneshot", _vima_oneshot)
+
+
+def _setup_bench(parser):
+    from .bench import setup
+
+    setup(parser)
+
+
+def _run_bench(args):
+    from .bench import run
+
+    return run(args)
+
+
+@hookimpl
+def register_commands(register):
+    register(
+        ("bench", "tasks"),
+        "the paper's Table IV in the simulated cell: success per task and predictor, bright and dim",
+        _setup_bench,
+        _run_bench,
+    )

@@ -1,0 +1,414 @@
+"""``mlmd bench tasks``: the paper's Table IV in the simulated cell.
+
+Every job is a full pipeline through :class:`mlmd.runner.JobRunner`: a synthetic demo video
+and RGB-D scene (job folders written by the synthetic cell, cached under ``--out`` and
+reused by every method, since rendering one costs seconds), then classify, detect,
+prompt, plan (predictor + Drake planner + safety gate) and simulated execution in
+``drake_sim``. Success is judged by the synthetic ground truth (the paper's test: every
+outline inside its target; task 6 also checks the visits in order), independently of the
+task template's own ``goal_reached``, which is reported beside it.
+
+Methods: ``vima`` (the baseline predictor ``vima_oneshot``), ``mlm_s`` and ``mlm_n`` (the
+``grounded`` predictor with the classifier's and detector's weights of MLM(S)-sized and
+MLM(N)-sized training, from ``--weights-small``/``--weights-normal`` and
+``--detector-weights-small``/``--detector-weights-normal``). Where a stage's component
+cannot be built as configured (no weights, a detector not installed) the bench says so and
+runs with what is installed: the job's task given instead of the classifier, the
+``opencv`` detector instead of a missing one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from mlmd.model import TASKS
+
+LIGHTINGS = ("bright", "dim")
+METHODS = {"vima": "VIMA one-shot", "mlm_s": "MLM(S)", "mlm_n": "MLM(N)"}
+#: Table IV of the paper (VIMA-Bench), success in percent: VIMA one-shot, MLM(S), MLM(N)
+PAPER = {1: (68, 88, 96), 2: (68, 80, 96), 3: (64, 68, 92), 4: (72, 72, 84), 5: (0, 68, 80), 6: (36, 64, 76)}
+STAGES = ("AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN", "EXECUTE")
+#: a detection is the truth's object of its class nearest to it, within this distance (m)
+MATCH_RADIUS_M = 0.03
+
+
+def setup(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``mlmd bench tasks``."""
+    parser.add_argument(
+        "--jobs", type=int, default=2, help="jobs per task and lighting (the paper's figure: 50)"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("bench_tasks"), help="job cache, runs and the report"
+    )
+    parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
+    parser.add_argument("--cell", type=Path, default=None, help="cell config (default: the simulated cell)")
+    parser.add_argument("--tasks", default="1,2,3,4,5,6", help="comma-separated task numbers")
+    parser.add_argument("--lighting", default="bright,dim", help="comma-separated: bright, dim")
+    parser.add_argument(
+        "--methods", default="vima,mlm_s,mlm_n", help=f"comma-separated: {', '.join(METHODS)}"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="first job seed")
+    for size in ("small", "normal"):
+        parser.add_argument(
+            f"--weights-{size}", type=Path, default=None, help=f"VCM weights, MLM({size[0].upper()})"
+        )
+        parser.add_argument(
+            f"--detector-weights-{size}",
+            type=Path,
+            default=None,
+            help=f"detector weights, MLM({size[0].upper()})",
+        )
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+# --------------------------------------------------------------------------- job folders
+
+
+def job_folder(out: Path, task: int, seed: int, lighting: str, cell) -> Path:
+    """The cached job folder of (task, seed, lighting), written on first use."""
+    folder = out / "jobs" / lighting / f"task{task}" / f"seed{seed:04d}"
+    if (folder / "ground_truth.json").is_file():
+        return folder
+    from mlmd_plugins.synthetic.job import write_job_folder
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".seed{seed:04d}-"))
+    write_job_folder(tmp, task, seed, lighting, cell)
+    if folder.exists():
+        shutil.rmtree(folder)
+    tmp.rename(folder)  # complete folders only: a crash leaves a temporary, never a half job
+    return folder
+
+
+# --------------------------------------------------------------------------- one method's cell
+
+
+@dataclass
+class Setup:
+    """A method's cell config, its built components and what had to be changed to run."""
+
+    name: str
+    cell: Any
+    components: dict
+    notes: list[str] = field(default_factory=list)
+    task_given: bool = False
+
+
+def method_cell(base: Path, method: str, args: argparse.Namespace, out: Path):
+    """The cell config of ``method``: the base cell with its predictor and weights set."""
+    from mlmd.config import load_cell_config
+
+    data = yaml.safe_load(base.read_text())
+    stages = data["stages"]
+    stages["predictor"] = {"use": "vima_oneshot" if method == "vima" else "grounded"}
+    size = "small" if method == "mlm_s" else "normal"
+    for key, option in (("classifier", f"weights_{size}"), ("detector", f"detector_weights_{size}")):
+        weights = getattr(args, option)
+        if weights is not None:
+            stages[key] = {
+                **stages[key],
+                "settings": {**(stages[key].get("settings") or {}), "weights": str(weights)},
+            }
+    path = out / "cells" / f"{method}.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return load_cell_config(path), data
+
+
+def build_setup(name: str, cell, data: dict, state: Path) -> Setup:
+    """Build the cell's components; stand in for what cannot be built, and say so."""
+    from mlmd.config import ConfigError, load_cell_config
+    from mlmd.plugins import Plugins
+    from mlmd.runner import STAGE_KINDS
+
+    plugins = Plugins.for_cell(cell)
+    notes: list[str] = []
+    detector = cell.stages.detector.use
+    reason = None
+    if detector not in plugins.components("detector"):
+        reason = "is not installed"
+    else:
+        try:
+            plugins.build(cell, "detector", state / "data")
+        except ConfigError as exc:
+            reason = f"cannot be built ({exc})"
+    if reason is not None and detector != "opencv":
+        notes.append(f"detector {detector!r} {reason}: ran the 'opencv' detector instead")
+        data["stages"]["detector"] = {"use": "opencv"}
+        fixed = state / "cell.yaml"
+        fixed.parent.mkdir(parents=True, exist_ok=True)
+        fixed.write_text(yaml.safe_dump(data, sort_keys=False))
+        cell = load_cell_config(fixed)
+        plugins = Plugins.for_cell(cell)
+    components: dict = {}
+    task_given = False
+    for kinds in STAGE_KINDS.values():
+        for kind in kinds:
+            try:
+                components[kind] = plugins.build(cell, kind, state / "data")
+            except ConfigError as exc:
+                if kind != "classifier":
+                    raise
+                notes.append(f"classifier not available ({exc}): the job's task was given instead")
+                task_given = True
+    for component in components.values():
+        getattr(component, "activate", lambda: None)()
+    return Setup(name, cell, components, notes, task_given)
+
+
+# --------------------------------------------------------------------------- one job
+
+
+@dataclass
+class JobResult:
+    task: int
+    seed: int
+    lighting: str
+    moved: bool
+    state: str
+    reason: str
+    success: bool
+    goal_reached: bool | None
+    eid_m: float | None
+    stage_s: dict[str, float]
+
+
+def run_job(setup: Setup, plugins, folder: Path, job_id: str, state: Path) -> JobResult:
+    """One job through the runner, judged by the folder's ground truth."""
+    from mlmd_plugins.synthetic.truth import GroundTruth, placement_error, succeeded
+
+    from mlmd.jobfiles import JobStore
+    from mlmd.journal import Journal
+    from mlmd.machine import State
+    from mlmd.runner import JobRunner
+
+    truth = GroundTruth.load(folder / "ground_truth.json")
+    journal = Journal(state / "journal.db")
+    store = JobStore(state / "jobs")
+    try:
+        shutil.copytree(folder, store.input_folder(job_id))
+        request: dict[str, Any] = yaml.safe_load((folder / "job.yaml").read_text()) or {}
+        if setup.task_given:
+            request["task"] = truth.task
+        journal.create_job(job_id, "bench", {**request, "name": job_id})
+        runner = JobRunner(setup.cell, plugins, journal, store, setup.components)
+        final_state = runner.run_to_rest(job_id)
+        record = journal.get(job_id)
+        stage_s: dict[str, float] = {}
+        goal = None
+        for t in journal.transitions(job_id):
+            if t.from_state is not None and "elapsed_s" in t.data:
+                stage_s[str(t.from_state)] = stage_s.get(str(t.from_state), 0.0) + float(t.data["elapsed_s"])
+            if "goal_reached" in t.data:
+                goal = t.data["goal_reached"]
+        success, eid = False, None
+        if final_state == State.DONE:
+            scene = store.load_stage(job_id, State.DETECT)
+            plan = store.load_stage(job_id, State.PLAN)
+            report = store.load_stage(job_id, State.EXECUTE)
+            final, releases = outcome_in_truth(truth, scene, plan.steps, report)
+            success = succeeded(truth, final, releases)
+            error = placement_error(truth, final)
+            eid = None if math.isnan(error) else error
+        return JobResult(
+            truth.task,
+            truth.seed,
+            truth.lighting,
+            truth.scene_moved,
+            str(final_state),
+            record.reason,
+            success,
+            goal,
+            eid,
+            stage_s,
+        )
+    finally:
+        journal.close()
+
+
+def match_detections(truth, scene) -> dict[int, int]:
+    """Detected index -> the truth's object id: same class, nearest, within MATCH_RADIUS_M."""
+    objects = truth.current_scene.objects
+    pairs = sorted(
+        (math.dist(d.position[:2], o.position[:2]), i, o.id)
+        for i, d in enumerate(scene.objects)
+        for o in objects
+        if o.class_name == d.class_name
+    )
+    out: dict[int, int] = {}
+    for dist, i, ident in pairs:
+        if dist <= MATCH_RADIUS_M and i not in out and ident not in out.values():
+            out[i] = ident
+    return out
+
+
+def outcome_in_truth(truth, scene, steps: Sequence, report) -> tuple[dict, list]:
+    """The simulation's final poses by truth id, and the releases in order (id, (x, y, yaw)).
+
+    The backend reports only final poses; the releases are rebuilt from the steps: a step
+    whose cup found a part puts it down where the place pose carries it (its offset from the
+    cup turned by the step's turn).
+    """
+    ids = match_detections(truth, scene)
+    final = {
+        ids[i]: (p.position[0], p.position[1], p.yaw()) for i, p in report.final_poses.items() if i in ids
+    }
+    missed = {int(w.split()[1].rstrip(":")) for w in report.detail.split(";") if "found no part" in w}
+    where = {i: (o.position[0], o.position[1], o.yaw) for i, o in enumerate(scene.objects)}
+    releases = []
+    for k, step in enumerate(steps):
+        i = step.object_index
+        if k in missed or i not in where:
+            continue
+        x, y, yaw = where[i]
+        px, py = step.pick.position[:2]
+        turn = step.place.yaw() - step.pick.yaw()
+        c, s = math.cos(turn), math.sin(turn)
+        nx = step.place.position[0] + c * (x - px) - s * (y - py)
+        ny = step.place.position[1] + s * (x - px) + c * (y - py)
+        where[i] = (nx, ny, yaw + turn)
+        if i in ids:
+            releases.append((ids[i], where[i]))
+    return final, releases
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark; write the Markdown report, the chart and the JSON."""
+    from mlmd_plugins.synthetic import default_cell_path
+
+    from mlmd.config import ConfigError, load_cell_config
+    from mlmd.plugins import Plugins
+
+    try:
+        tasks = [int(t) for t in args.tasks.split(",")]
+        lightings = [s.strip() for s in args.lighting.split(",")]
+        methods = [m.strip() for m in args.methods.split(",")]
+    except ValueError:
+        print("mlmd bench tasks: --tasks takes comma-separated numbers", file=sys.stderr)
+        return 2
+    bad = [t for t in tasks if t not in TASKS] + [s for s in lightings if s not in LIGHTINGS]
+    bad += [m for m in methods if m not in METHODS]
+    if bad or args.jobs < 1:
+        print(f"mlmd bench tasks: unknown {bad} or --jobs < 1", file=sys.stderr)
+        return 2
+    base = args.cell or default_cell_path()
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        base_cell = load_cell_config(base)
+    except ConfigError as exc:
+        print(f"mlmd bench tasks: {exc}", file=sys.stderr)
+        return 2
+    started = time.time()
+    folders = {}
+    for lighting in lightings:
+        for task in tasks:
+            for seed in range(args.seed, args.seed + args.jobs):
+                if not args.quiet:
+                    print(f"job folder: task {task} seed {seed} {lighting}", flush=True)
+                folders[(lighting, task, seed)] = job_folder(out, task, seed, lighting, base_cell)
+    results: dict[str, list[JobResult]] = {}
+    notes: dict[str, list[str]] = {}
+    runs = out / "runs" / time.strftime("%Y%m%d-%H%M%S")
+    for method in methods:
+        try:
+            cell, data = method_cell(base, method, args, out)
+            setup = build_setup(method, cell, data, runs / method)
+        except ConfigError as exc:
+            print(f"mlmd bench tasks: {METHODS[method]}: {exc}", file=sys.stderr)
+            return 2
+        notes[method] = setup.notes
+        plugins = Plugins.for_cell(setup.cell)
+        results[method] = []
+        try:
+            for (lighting, task, seed), folder in folders.items():
+                job_id = f"{method}-{lighting}-t{task}-s{seed:04d}"
+                r = run_job(setup, plugins, folder, job_id, runs / method)
+                results[method].append(r)
+                if not args.quiet:
+                    verdict = "success" if r.success else f"fail ({r.state}: {r.reason[:100]})"
+                    print(f"{METHODS[method]:14} task {task} seed {seed} {lighting}: {verdict}", flush=True)
+        finally:
+            for component in setup.components.values():
+                getattr(component, "deactivate", lambda: None)()
+    summary = summarise(results, tasks, lightings)
+    meta = {
+        "jobs_per_task_and_lighting": args.jobs,
+        "first_seed": args.seed,
+        "cell": str(base),
+        "notes": notes,
+        "wall_s": round(time.time() - started, 1),
+        "command": "mlmd bench tasks " + " ".join(sys.argv[3:]),
+    }
+    from .report import write_chart, write_markdown
+
+    chart = write_chart(summary, out / "bench_tasks.png")
+    report = write_markdown(summary, meta, out / "bench_tasks.md", chart)
+    payload = {
+        "meta": meta,
+        "summary": summary,
+        "jobs": {m: [r.__dict__ for r in rs] for m, rs in results.items()},
+    }
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(payload, indent=1))
+    print(f"report {report}, chart {chart}" + (f", json {args.json}" if args.json else ""))
+    return 0
+
+
+def _median_ms(values: Sequence[float]) -> float | None:
+    return round(1000.0 * statistics.median(values), 1) if values else None
+
+
+def summarise(results: Mapping[str, list[JobResult]], tasks: Sequence[int], lightings: Sequence[str]) -> dict:
+    """Per method, lighting and task: jobs, success rate, goal_reached rate, EID, stage times."""
+    out: dict = {}
+    for method, rs in results.items():
+        out[method] = {}
+        for lighting in lightings:
+            out[method][lighting] = {}
+            for task in tasks:
+                mine = [r for r in rs if r.task == task and r.lighting == lighting]
+                if not mine:
+                    continue
+                eids = [r.eid_m for r in mine if r.eid_m is not None]
+                before = [
+                    sum(r.stage_s.get(s, 0.0) for s in STAGES[:-1])
+                    for r in mine
+                    if r.state in ("done", "DONE")
+                ]
+                failures: dict[str, int] = {}
+                for r in mine:
+                    if not r.success:
+                        key = f"{r.state}: {r.reason.split(':')[0][:80]}" if r.reason else r.state
+                        failures[key] = failures.get(key, 0) + 1
+                out[method][lighting][str(task)] = {
+                    "jobs": len(mine),
+                    "success_rate": sum(r.success for r in mine) / len(mine),
+                    "goal_reached_rate": sum(bool(r.goal_reached) for r in mine) / len(mine),
+                    "moved_jobs": sum(r.moved for r in mine),
+                    "eid_mm": round(1000.0 * float(np.mean(eids)), 2) if eids else None,
+                    "stage_ms": {
+                        s: _median_ms([r.stage_s[s] for r in mine if s in r.stage_s]) for s in STAGES
+                    },
+                    "before_execution_ms": _median_ms(before),
+                    "failures": failures,
+                }
+    return out

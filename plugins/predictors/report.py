@@ -1,0 +1,135 @@
+"""The report of ``mlmd bench tasks``: Table IV in Markdown, and a bar chart PNG."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+from mlmd.model import TASKS
+
+METHOD_NAMES = {"vima": "VIMA one-shot", "mlm_s": "MLM(S)", "mlm_n": "MLM(N)"}
+PAPER = {1: (68, 88, 96), 2: (68, 80, 96), 3: (64, 68, 92), 4: (72, 72, 84), 5: (0, 68, 80), 6: (36, 64, 76)}
+PAPER_COLUMN = {"vima": 0, "mlm_s": 1, "mlm_n": 2}
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100.0 * value:.0f}%"
+
+
+def _cells(summary: Mapping, method: str, lighting: str, task: int) -> Mapping | None:
+    return summary.get(method, {}).get(lighting, {}).get(str(task))
+
+
+def write_markdown(summary: Mapping, meta: Mapping, path: Path, chart: Path | None) -> Path:
+    """Write the Markdown report: success per task, EID, stage times, failures, notes."""
+    methods = list(summary)
+    lightings = sorted({lt for m in summary.values() for lt in m}, key=lambda s: s != "bright")
+    tasks = sorted({int(t) for m in summary.values() for lt in m.values() for t in lt})
+    lines = [
+        "# mlmd bench tasks: the paper's Table IV in the simulated cell",
+        "",
+        f"{meta['jobs_per_task_and_lighting']} jobs per task and lighting (seeds from {meta['first_seed']}), "
+        f"each a full pipeline from a synthetic demo video and RGB-D scene to execution in drake_sim; "
+        "success judged by the synthetic ground truth. Wall time "
+        f"{meta['wall_s']} s. Command: `{meta['command']}`.",
+        "",
+        "## Success rate (ground truth), with the paper's figure (VIMA-Bench) in brackets",
+        "",
+    ]
+    header = ["task"] + [f"{METHOD_NAMES[m]} {lt}" for m in methods for lt in lightings]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for task in tasks:
+        row = [f"{task} {TASKS[task].replace('_', ' ')}"]
+        for m in methods:
+            for lt in lightings:
+                c = _cells(summary, m, lt, task)
+                paper = PAPER[task][PAPER_COLUMN[m]]
+                row.append("-" if c is None else f"{_pct(c['success_rate'])} ({paper}%)")
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "## The task template's own goal_reached (for comparison)", ""]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for task in tasks:
+        row = [str(task)]
+        for m in methods:
+            for lt in lightings:
+                c = _cells(summary, m, lt, task)
+                row.append("-" if c is None else _pct(c["goal_reached_rate"]))
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "## EID (eq. 3, mm; paper Figure 7) for tasks 1 and 5", ""]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for task in (t for t in tasks if t in (1, 5)):
+        row = [str(task)]
+        for m in methods:
+            for lt in lightings:
+                c = _cells(summary, m, lt, task)
+                row.append("-" if c is None or c["eid_mm"] is None else f"{c['eid_mm']:.2f}")
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "## Median time per stage (ms; Table VII), successful pipelines up to PLAN", ""]
+    stages = ["CLASSIFY", "DETECT", "PROMPT", "PLAN", "EXECUTE"]
+    lines += ["| method | lighting | task | " + " | ".join(stages) + " | before execution |"]
+    lines += ["|" + "---|" * (len(stages) + 4)]
+    for m in methods:
+        for lt in lightings:
+            for task in tasks:
+                c = _cells(summary, m, lt, task)
+                if c is None:
+                    continue
+                times = [("-" if c["stage_ms"].get(s) is None else f"{c['stage_ms'][s]:.0f}") for s in stages]
+                total = "-" if c["before_execution_ms"] is None else f"{c['before_execution_ms']:.0f}"
+                lines.append(f"| {METHOD_NAMES[m]} | {lt} | {task} | " + " | ".join(times) + f" | {total} |")
+    lines += ["", "## Why jobs failed", ""]
+    for m in methods:
+        for lt in lightings:
+            for task in tasks:
+                c = _cells(summary, m, lt, task)
+                for reason, n in (c or {}).get("failures", {}).items():
+                    lines.append(f"- {METHOD_NAMES[m]}, {lt}, task {task}: {n} x {reason}")
+    lines += ["", "## Notes", ""]
+    for m, notes in meta["notes"].items():
+        for note in notes:
+            lines.append(f"- {METHOD_NAMES[m]}: {note}")
+    lines += [
+        "- The issue's figure needs at least 50 jobs per task and lighting: "
+        "`mlmd bench tasks --jobs 50 --json bench_tasks/bench_tasks.json` (job folders are cached "
+        "in `--out` and reused by every method and later runs).",
+    ]
+    if chart is not None:
+        lines += ["", f"![success per task]({chart.name})"]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_chart(summary: Mapping, path: Path) -> Path:
+    """A grouped bar chart: success per task, one bar per method, one panel per lighting."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(summary)
+    lightings = sorted({lt for m in summary.values() for lt in m}, key=lambda s: s != "bright")
+    tasks = sorted({int(t) for m in summary.values() for lt in m.values() for t in lt})
+    fig, axes = plt.subplots(1, len(lightings), figsize=(6 * len(lightings), 4), squeeze=False)
+    width = 0.8 / max(1, len(methods))
+    for ax, lt in zip(axes[0], lightings, strict=True):
+        for k, m in enumerate(methods):
+            values = [100.0 * (_cells(summary, m, lt, t) or {}).get("success_rate", 0.0) for t in tasks]
+            ax.bar(
+                [t + (k - (len(methods) - 1) / 2) * width for t in tasks],
+                values,
+                width,
+                label=METHOD_NAMES[m],
+            )
+        ax.set_title(f"{lt}")
+        ax.set_xticks(tasks)
+        ax.set_xlabel("task")
+        ax.set_ylabel("success (%)")
+        ax.set_ylim(0, 105)
+        ax.legend(loc="lower left", fontsize=8)
+    fig.suptitle("mlmd bench tasks: success per task (synthetic ground truth)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
