@@ -30,6 +30,7 @@ class Cell:
         self.site = site
         self.socket = self.state / "control.sock"
         self.proc: subprocess.Popen | None = None
+        self.outputs: list[Path] = []
 
     def start(self, wait: bool = True, **env: str) -> subprocess.Popen:
         cmd = [
@@ -42,13 +43,11 @@ class Cell:
             "--state-dir",
             str(self.state),
         ]
-        self.proc = subprocess.Popen(
-            cmd,
-            env=subprocess_env(self.site, MLMD_TEST_LOG=str(self.log), **env),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
+        self.output = self.state.parent / f"daemon-{id(self)}-{len(self.outputs)}.log"
+        self.outputs.append(self.output)
+        with self.output.open("w") as out:  # a file, not a pipe: a chatty daemon can never block on it
+            env = subprocess_env(self.site, MLMD_TEST_LOG=str(self.log), **env)
+            self.proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT, text=True)
         if wait:
             self.wait_ready()
         return self.proc
@@ -57,7 +56,7 @@ class Cell:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                raise AssertionError(f"daemon exited {self.proc.returncode}: {self.proc.stdout.read()}")
+                raise AssertionError(f"daemon exited {self.proc.returncode}: {self.output.read_text()}")
             try:
                 call(self.socket, "status", timeout=2)
                 return
@@ -216,9 +215,9 @@ def test_a_second_daemon_on_the_same_state_dir_is_refused(cell: Cell) -> None:
     first = cell.start()
     second = Cell(cell.state.parent, cell.site)
     proc = second.start(wait=False)
-    out, _ = proc.communicate(timeout=30)
+    proc.wait(timeout=30)
     assert proc.returncode == 1
-    assert f"another mlmd daemon (pid {first.pid})" in out
+    assert f"another mlmd daemon (pid {first.pid})" in second.output.read_text()
     assert first.poll() is None  # the first is unharmed
     call(cell.socket, "status")
 
@@ -295,3 +294,19 @@ def test_sd_notify_and_sigterm_during_execution(cell: Cell, tmp_path: Path) -> N
     assert "STOPPING=1" in messages
     assert cell.state_of(job) == State.INTERRUPTED
     assert cell.executions() == 1
+
+
+def test_logs_are_json_lines_with_the_job_id_on_every_line_of_a_job(cell: Cell) -> None:
+    import json
+
+    cell.start()
+    write_job(cell.state / "inbox" / "j", task=2)
+    job = cell.only_job()
+    assert cell.wait_for(job, TERMINAL) == State.DONE
+    cell.stop()
+    lines = [json.loads(line) for line in cell.output.read_text().splitlines() if line.startswith("{")]
+    events = [line["event"] for line in lines]
+    assert "daemon_ready" in events and "daemon_stopped" in events
+    stages = [line for line in lines if line["event"] == "stage_done"]
+    assert len(stages) == 6
+    assert all(line["job_id"] == job and "timestamp" in line and line["level"] == "info" for line in stages)
