@@ -308,6 +308,9 @@ def run(args: argparse.Namespace) -> int:
     if bad or args.jobs < 1:
         print(f"mlmd bench tasks: unknown {bad} or --jobs < 1", file=sys.stderr)
         return 2
+    from mlmd.logs import configure_logging
+
+    configure_logging("warning")  # the runner's per-stage lines would drown the progress
     base = args.cell or default_cell_path()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -355,7 +358,10 @@ def run(args: argparse.Namespace) -> int:
         "cell": str(base),
         "notes": notes,
         "wall_s": round(time.time() - started, 1),
-        "command": "mlmd bench tasks " + " ".join(sys.argv[3:]),
+        "command": (
+            f"mlmd bench tasks --jobs {args.jobs} --seed {args.seed} --tasks {args.tasks} "
+            f"--lighting {args.lighting} --methods {args.methods} --out {args.out}"
+        ),
     }
     from .report import write_chart, write_markdown
 

@@ -1,0 +1,132 @@
+"""``mlmd bench tasks``: judging a simulated run by the synthetic truth, and the command's report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from mlmd_plugins.predictors import bench
+
+from mlmd.components import ComponentContext
+from mlmd.model import (
+    Category,
+    Demo,
+    DetectedObject,
+    DetectedScene,
+    JobRequest,
+    KeyFrame,
+    KeyFrameKind,
+    ObservedDemo,
+    SceneCapture,
+)
+from tests.test_predict_tasks import CELL
+
+
+@pytest.fixture(scope="module")
+def job(tmp_path_factory) -> Path:
+    """One rendered task 1 job folder whose scene moved since the demo (seconds to render)."""
+    from mlmd_plugins.synthetic.job import write_job_folder
+
+    folder = tmp_path_factory.mktemp("bench") / "jobs" / "bright" / "task1" / "seed0000"
+    write_job_folder(folder, 1, 0, "bright", CELL, moved=True)
+    return folder
+
+
+def _detected(o, rgb: np.ndarray) -> DetectedObject:
+    """A truth object as a perfect detector would report it (crop from the rendered scene)."""
+    x1, y1, x2, y2 = o.box
+    base = o.category == "base"
+    return DetectedObject(
+        o.class_name,
+        Category.BASE if base else Category.DRAGGED,
+        1.0,
+        tuple(map(float, o.box)),
+        o.pixel_centre,
+        (o.position[0], o.position[1], 0.0 if base else o.position[2]),
+        0.0 if base else o.height,
+        (0.0, 0.0),
+        o.yaw,
+        rgb[y1:y2, x1:x2].copy(),
+    )
+
+
+def _inputs(folder: Path):
+    from mlmd_plugins.synthetic.truth import GroundTruth
+
+    truth = GroundTruth.load(folder / "ground_truth.json")
+    rgb = cv2.cvtColor(cv2.imread(str(folder / "scene_rgb.png")), cv2.COLOR_BGR2RGB)
+    k = CELL.camera.intrinsics.intrinsics()
+    capture = SceneCapture(rgb, np.zeros(rgb.shape[:2], np.uint16), k, CELL.camera.pose.pose())
+    scene = DetectedScene(capture, tuple(_detected(o, rgb) for o in truth.current_scene.objects))
+
+    def frame(view, kind, i):
+        flat = tuple(
+            DetectedObject(
+                **{**_detected(o, rgb).__dict__, "position": (*o.position[:2], 0.0), "height": 0.0}
+            )
+            for o in view.objects
+        )
+        return KeyFrame(i, float(i), kind, rgb, flat)
+
+    demo = Demo(folder / "demo.mp4", truth.fps, truth.frame_count, truth.width, truth.height)
+    observed = ObservedDemo(
+        demo, (frame(truth.demo_initial, KeyFrameKind.START, 0), frame(truth.demo_final, KeyFrameKind.END, 1))
+    )
+    return truth, scene, observed
+
+
+def test_a_simulated_run_is_judged_by_the_ground_truth(job: Path) -> None:
+    from mlmd_plugins.drake.backend import DrakeSimBackend
+    from mlmd_plugins.drake.planner import DrakePlanner
+    from mlmd_plugins.predictors.grounded import GroundedPredictor
+    from mlmd_plugins.predictors.vima import VimaOneShot
+    from mlmd_plugins.synthetic.truth import placement_error, succeeded
+    from mlmd_plugins.tasks.templates import SimpleManipulation
+
+    truth, scene, observed = _inputs(job)
+    assert truth.scene_moved
+    assert len(bench.match_detections(truth, scene)) == len(truth.current_scene.objects)
+    prompt = SimpleManipulation().fill(observed, scene, JobRequest("j", job))
+    planner = DrakePlanner(ComponentContext(CELL, {}, Path("/tmp/unused"), "drake"))
+    backend = DrakeSimBackend(ComponentContext(CELL, {}, Path("/tmp/unused"), "drake_sim"))
+    verdicts = {}
+    for predictor in (GroundedPredictor, VimaOneShot):
+        actions = predictor(ComponentContext(CELL, {}, Path("."), "p")).predict(prompt, scene, observed)
+        plan = planner.plan(actions, scene)
+        report = backend.execute(plan, scene)
+        final, releases = bench.outcome_in_truth(truth, scene, plan.steps, report)
+        verdicts[predictor.__name__] = succeeded(truth, final, releases)
+        if predictor is GroundedPredictor:
+            assert len(releases) == 1
+            assert placement_error(truth, final) < 0.01
+        else:  # the cup came down where the object was at the demo's start: nothing there now
+            assert "found no part" in report.detail and releases == []
+    assert verdicts == {"GroundedPredictor": True, "VimaOneShot": False}
+
+
+def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(job, out / "jobs" / "bright" / "task1" / "seed0000")  # the cache is reused
+    parser = argparse.ArgumentParser()
+    bench.setup(parser)
+    args = parser.parse_args(
+        ["--jobs", "1", "--tasks", "1", "--lighting", "bright", "--methods", "vima,mlm_n", "--out", str(out),
+         "--json", str(out / "r.json"), "--quiet"]
+    )  # fmt: skip
+    assert bench.run(args) == 0
+    data = json.loads((out / "r.json").read_text())
+    for method in ("vima", "mlm_n"):
+        cell = data["summary"][method]["bright"]["1"]
+        assert cell["jobs"] == 1 and 0.0 <= cell["success_rate"] <= 1.0
+        (job_result,) = data["jobs"][method]
+        assert job_result["stage_s"]["AWAIT_DEMO"] >= 0.0  # stage times come from the journal
+        if not job_result["success"]:
+            assert cell["failures"], "a failed job must say why"
+    text = (out / "bench_tasks.md").read_text()
+    assert "| 1 simple manipulation |" in text and "(68%)" in text and "(96%)" in text
+    assert (out / "bench_tasks.png").stat().st_size > 1000
