@@ -6,9 +6,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from mlmd_plugins.predictors.appearance import similarity
 from mlmd_plugins.predictors.grounding import ground_object, ground_segment
 
+from mlmd.appearance import similarity
 from mlmd.components import StageError
 from mlmd.model import PromptSegment, SegmentKind
 from tests.test_predict_tasks import crop_of, make_case

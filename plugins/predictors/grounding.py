@@ -12,10 +12,9 @@ from __future__ import annotations
 
 from collections.abc import Collection, Sequence
 
+from mlmd.appearance import similarity
 from mlmd.components import StageError
 from mlmd.model import Category, DetectedObject, DetectedScene, PromptSegment, SegmentKind
-
-from .appearance import similarity
 
 #: two candidates whose similarity differs by less than this look the same
 AMBIGUITY_MARGIN = 0.04

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mlmd.appearance import similarity
 from mlmd.components import NeedsOperator, StageError
 from mlmd.goals import point_in_polygon, target_region
 from mlmd.model import Category, DetectedObject, DetectedScene, KeyFrame
@@ -18,7 +19,9 @@ from mlmd.model import Category, DetectedObject, DetectedScene, KeyFrame
 #: An object whose centre shifts more than this between two key frames has moved (m).
 MOVE_THRESHOLD = 0.015
 #: Two candidates whose appearance scores differ by less than this are equally likely.
-AMBIGUITY_MARGIN = 0.05
+AMBIGUITY_MARGIN = 0.02
+#: ...and when one of them is nearer to where the demo showed it by this much (m), it is the one.
+POSITION_MARGIN = 0.03
 
 
 def xy(obj: DetectedObject) -> np.ndarray:
@@ -82,20 +85,6 @@ def container_holding(obj: DetectedObject, objects: Sequence[DetectedObject]) ->
     return None
 
 
-def appearance(a: DetectedObject, b: DetectedObject) -> float:
-    """Similarity of two crops in [0, 1]: colour histograms (hue-saturation), compared."""
-    import cv2
-
-    def hist(crop: np.ndarray) -> np.ndarray:
-        if crop is None or crop.size == 0:
-            return np.zeros((16 * 8,), np.float32)
-        hsv = cv2.cvtColor(np.ascontiguousarray(crop), cv2.COLOR_RGB2HSV)
-        h = cv2.calcHist([hsv], [0, 1], None, [16, 8], [0, 180, 0, 256]).flatten()
-        return h / (h.sum() + 1e-9)
-
-    return float(cv2.compareHist(hist(a.crop), hist(b.crop), cv2.HISTCMP_INTERSECT))
-
-
 def ground(obj: DetectedObject, scene: DetectedScene, role: str, exclude: Sequence[int] = ()) -> int:
     """The index of the scene object that ``obj`` (seen in the demo) is: same class, then
     the closest appearance. Raises when there is none, or when two are equally likely."""
@@ -109,13 +98,19 @@ def ground(obj: DetectedObject, scene: DetectedScene, role: str, exclude: Sequen
         )
     if len(candidates) == 1:
         return candidates[0]
-    scores = sorted(((appearance(obj, scene.objects[i]), i) for i in candidates), reverse=True)
-    if scores[0][0] - scores[1][0] < AMBIGUITY_MARGIN:
-        raise NeedsOperator(
-            f"the {role} ({obj.class_name}) matches {len(candidates)} objects of the scene equally well; "
-            "which one is meant?"
-        )
-    return scores[0][1]
+    scores = sorted(((similarity(obj.crop, scene.objects[i].crop), i) for i in candidates), reverse=True)
+    if scores[0][0] - scores[1][0] >= AMBIGUITY_MARGIN:
+        return scores[0][1]
+    # Identical-looking objects: the one where the demo showed it, if one is clearly nearest
+    # (the same camera sees demo and scene, so an unmoved scene settles it).
+    alike = [i for s, i in scores if scores[0][0] - s < AMBIGUITY_MARGIN]
+    by_distance = sorted((float(np.linalg.norm(xy(scene.objects[i]) - xy(obj))), i) for i in alike)
+    if by_distance[1][0] - by_distance[0][0] >= POSITION_MARGIN:
+        return by_distance[0][1]
+    raise NeedsOperator(
+        f"the {role} ({obj.class_name}) matches {len(alike)} objects of the scene equally well, "
+        "in look and in place; which one is meant?"
+    )
 
 
 def one_moved(observed_from: KeyFrame, observed_to: KeyFrame, task_name: str) -> Moved:

@@ -1,12 +1,14 @@
 """How alike two object crops look: a colour histogram and a small patch, compared.
 
 Grounding an image of the prompt in the detected scene needs more than the class: a scene
-may hold two squares, and the prompt means one of them. Two cues, each in [0, 1]:
+may hold two squares, and the prompt means one of them. Task templates and predictors
+both ground, so both use this one measure. Three cues, each in [0, 1]:
 
 * hue-saturation histograms, intersected: robust to where the object sits in the crop and
   to a change of brightness between the demo and the scene;
 * the crops shrunk to a small patch and correlated (normalised cross-correlation mapped
-  to [0, 1]): tells apart objects of one colour by what lies on or around them.
+  to [0, 1]): tells apart objects of one colour by what lies on or around them;
+* the mean colour, compared in Lab: tells grey from white, which hue and pattern cannot.
 """
 
 from __future__ import annotations
@@ -15,8 +17,10 @@ import numpy as np
 
 #: the side of the small patch the crops are shrunk to (pixels)
 PATCH = 16
-#: weight of the histogram cue; the patch cue takes the rest
-HISTOGRAM_WEIGHT = 0.5
+#: weights of the histogram, patch and mean-colour cues
+WEIGHTS = (0.4, 0.4, 0.2)
+#: a mean-colour distance (Lab units) that halves the colour cue
+COLOUR_SCALE = 20.0
 
 
 def _histogram(crop: np.ndarray) -> np.ndarray:
@@ -50,4 +54,13 @@ def similarity(a: np.ndarray | None, b: np.ndarray | None) -> float:
 
     hist = float(cv2.compareHist(_histogram(a), _histogram(b), cv2.HISTCMP_INTERSECT))
     ncc = float(np.dot(_patch(a), _patch(b)))
-    return HISTOGRAM_WEIGHT * hist + (1.0 - HISTOGRAM_WEIGHT) * (ncc + 1.0) / 2.0
+    colour = 0.5 ** (float(np.linalg.norm(_mean_lab(a) - _mean_lab(b))) / COLOUR_SCALE)
+    wh, wp, wc = WEIGHTS
+    return wh * hist + wp * (ncc + 1.0) / 2.0 + wc * colour
+
+
+def _mean_lab(crop: np.ndarray) -> np.ndarray:
+    import cv2
+
+    lab = cv2.cvtColor(np.ascontiguousarray(crop).astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
+    return lab.reshape(-1, 3).mean(axis=0)

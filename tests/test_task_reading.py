@@ -1,0 +1,53 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mlmd_plugins.tasks.reading import container_holding, ground, moved_between
+
+from mlmd.components import NeedsOperator, StageError
+from mlmd.model import Category, DetectedObject, DetectedScene, KeyFrame, KeyFrameKind, Pose, SceneCapture
+
+
+def _obj(cls: str, x: float, y: float, shade: int = 200) -> DetectedObject:
+    category = Category.BASE if cls.endswith("container") else Category.DRAGGED
+    crop = np.full((16, 16, 3), shade, np.uint8)
+    return DetectedObject(
+        cls, category, 0.9, (0, 0, 16, 16), (8, 8), (x, y, 0.02), 0.02, (0.03, 0.03), 0.0, crop
+    )
+
+
+def _scene(*objects: DetectedObject) -> DetectedScene:
+    return DetectedScene(
+        SceneCapture(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.uint16), None, Pose((0, 0, 0))),
+        objects,
+    )
+
+
+def _frame(*objects: DetectedObject) -> KeyFrame:
+    return KeyFrame(0, 0.0, KeyFrameKind.START, np.zeros((4, 4, 3), np.uint8), objects)
+
+
+def test_moved_objects_are_paired_by_class_and_nearest() -> None:
+    start = _frame(_obj("round", 0.30, 0.00), _obj("round", 0.40, 0.10), _obj("square", 0.5, 0.0))
+    end = _frame(_obj("round", 0.30, 0.00), _obj("round", 0.45, -0.10), _obj("square", 0.5, 0.005))
+    moved = moved_between(start, end)
+    assert len(moved) == 1
+    assert moved[0].before.position[:2] == (0.40, 0.10)
+    assert moved[0].after.position[:2] == (0.45, -0.10)
+
+
+def test_container_holding_uses_the_inner_outline() -> None:
+    box = _obj("white_container", 0.40, 0.0)
+    assert container_holding(_obj("round", 0.42, 0.02), [box]) is box
+    assert container_holding(_obj("round", 0.40, 0.06), [box]) is None  # over the wall, not in
+
+
+def test_grounding_by_appearance_then_by_place_then_asks() -> None:
+    scene = _scene(_obj("round", 0.3, 0.0, shade=40), _obj("round", 0.5, 0.0, shade=220))
+    assert ground(_obj("round", 0.5, 0.0, shade=40), scene, "dragged object") == 0  # the look decides
+    twins = _scene(_obj("white_container", 0.3, 0.1), _obj("white_container", 0.5, -0.1))
+    assert ground(_obj("white_container", 0.49, -0.1), twins, "base object") == 1  # the place decides
+    with pytest.raises(NeedsOperator, match="equally well"):
+        ground(_obj("white_container", 0.40, 0.0), twins, "base object")
+    with pytest.raises(StageError, match="is not in the scene"):
+        ground(_obj("hexagon", 0.4, 0.0), twins, "dragged object")
