@@ -52,6 +52,7 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--normalisation", choices=("clip", "fixed"), default="clip")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--cache", type=Path, default=None, help="clip cache folder (default: <out>/cache)")
     parser.add_argument("--restart", action="store_true", help="ignore an existing last.pt in --out")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -101,7 +102,14 @@ def run_train(args: argparse.Namespace) -> int:
         )
         command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:])
         metrics = train(
-            tr, val, settings, args.out, resume=not args.restart, progress=not args.quiet, command=command
+            tr,
+            val,
+            settings,
+            args.out,
+            resume=not args.restart,
+            progress=not args.quiet,
+            command=command,
+            cache_dir=args.cache,
         )
     except (StageError, ValueError) as exc:
         print(f"mlmd train vcm: {exc}", file=sys.stderr)

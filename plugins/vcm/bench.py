@@ -185,7 +185,7 @@ def run_bench(args: argparse.Namespace) -> int:
                 settings = TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads)
                 tr, val = training_items(args.train, REGIMES[r], settings.val_fraction, args.seed, True)
                 run = args.out / r
-                metrics = train(tr, val, settings, run, progress=not args.quiet)
+                metrics = train(tr, val, settings, run, progress=not args.quiet, cache_dir=args.out / "cache")
                 weights = run / "vcm.pt"
                 entry["training"] = {
                     k: metrics[k] for k in ("data", "epochs_run", "best_epoch", "stopped_by")

@@ -7,7 +7,7 @@ One run lives in an output folder::
     vcm.pt          the exported classifier (weights, config, temperature, classes)
     metrics.json    settings, data sizes, history, validation metrics, calibration
     confusion.png   the validation confusion matrix
-    cache/          decoded, downsampled clips (uint8 .npy)
+    cache/          decoded, downsampled clips (uint8 .npy; ``cache_dir`` puts them elsewhere)
 
 AdamW with linear warm-up and cosine decay per step, label smoothing, early stopping on
 validation accuracy (ties broken by validation loss), temperature scaling fitted on the
@@ -161,6 +161,7 @@ def train(
     command: str = "",
     max_steps: int | None = None,
     log: Callable[[str], None] | None = None,
+    cache_dir: Path | None = None,
 ) -> dict:
     """Train, early-stop, calibrate and export; returns the metrics (also in metrics.json).
 
@@ -183,8 +184,9 @@ def train(
         n[0] += 1
         bar.show("cache", n[0], len(all_items))
 
-    train_clips = Clips(train_items, cfg, out / "cache", loaded)
-    val_clips = Clips(val_items, cfg, out / "cache", loaded)
+    cache = Path(cache_dir) if cache_dir else out / "cache"
+    train_clips = Clips(train_items, cfg, cache, loaded)
+    val_clips = Clips(val_items, cfg, cache, loaded)
 
     model = TimeSformer(cfg)
     decay = [p for nme, p in model.named_parameters() if p.ndim >= 2 and "embed" not in nme.split(".")[-1]]
