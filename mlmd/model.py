@@ -436,8 +436,9 @@ class ExecutionReport:
     """What the backend did: how many plan items ran, and the final object poses.
 
     ``completed`` is true only when every item of the plan was executed. ``final_poses``
-    maps the detected object's index to its pose after the run, where the backend
-    knows it (a simulation does; a real robot reports none).
+    maps the detected object's index to its pose after the run, and ``releases`` lists
+    each put-down (task 6 is judged by the order of its stops), where the backend knows
+    them (a simulation does; a real robot reports none).
     """
 
     backend: str
@@ -447,3 +448,5 @@ class ExecutionReport:
     final_poses: Mapping[int, Pose] = field(default_factory=dict)
     detail: str = ""
     artifacts: tuple[Path, ...] = ()
+    #: every put-down in order: (object index, where it came to rest), where known
+    releases: tuple[tuple[int, Pose], ...] = ()

@@ -99,7 +99,7 @@ def test_a_simulated_run_is_judged_by_the_ground_truth(job: Path) -> None:
         actions = predictor(ComponentContext(CELL, {}, Path("."), "p")).predict(prompt, scene, observed)
         plan = planner.plan(actions, scene)
         report = backend.execute(plan, scene)
-        final, releases = bench.outcome_in_truth(truth, scene, plan.steps, report)
+        final, releases = bench.outcome_in_truth(truth, scene, report)
         verdicts[predictor.__name__] = succeeded(truth, final, releases)
         if predictor is GroundedPredictor:
             assert len(releases) == 1

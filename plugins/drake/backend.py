@@ -135,6 +135,7 @@ class DrakeSimBackend(Component):
             world.meshcat.StartRecording(frames_per_second=30.0)
         held: tuple[int, RigidTransform] | None = None
         notes: list[str] = []
+        releases: list[tuple[int, Pose]] = []
         executed, clock = 0, 0.0
         completed = True
         for item in plan.items:
@@ -146,6 +147,7 @@ class DrakeSimBackend(Component):
                     held = world.grasp(item.step_index, notes)
                 elif held is not None:
                     world.release(*held)
+                    releases.append((held[0], p_pose(world.parts[held[0]])))
                     held = None
             elif isinstance(item, Move):
                 clock, ok = self._play(world, item, held, clock)
@@ -172,6 +174,7 @@ class DrakeSimBackend(Component):
             final_poses={i: p_pose(p) for i, p in enumerate(parts)},
             detail=detail,
             artifacts=artifacts,
+            releases=tuple(releases),
         )
 
     def _play(self, world: _World, move: Move, held, clock: float) -> tuple[float, bool]:

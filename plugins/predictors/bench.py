@@ -218,9 +218,8 @@ def run_job(setup: Setup, plugins, folder: Path, job_id: str, state: Path) -> Jo
         success, eid = False, None
         if final_state == State.DONE:
             scene = store.load_stage(job_id, State.DETECT)
-            plan = store.load_stage(job_id, State.PLAN)
             report = store.load_stage(job_id, State.EXECUTE)
-            final, releases = outcome_in_truth(truth, scene, plan.steps, report)
+            final, releases = outcome_in_truth(truth, scene, report)
             success = succeeded(truth, final, releases)
             error = placement_error(truth, final)
             eid = None if math.isnan(error) else error
@@ -256,33 +255,15 @@ def match_detections(truth, scene) -> dict[int, int]:
     return out
 
 
-def outcome_in_truth(truth, scene, steps: Sequence, report) -> tuple[dict, list]:
-    """The simulation's final poses by truth id, and the releases in order (id, (x, y, yaw)).
-
-    The backend reports only final poses; the releases are rebuilt from the steps: a step
-    whose cup found a part puts it down where the place pose carries it (its offset from the
-    cup turned by the step's turn).
-    """
+def outcome_in_truth(truth, scene, report) -> tuple[dict, list]:
+    """The simulation's final poses and its put-downs in order, by truth id: (x, y, yaw)."""
     ids = match_detections(truth, scene)
-    final = {
-        ids[i]: (p.position[0], p.position[1], p.yaw()) for i, p in report.final_poses.items() if i in ids
-    }
-    missed = {int(w.split()[1].rstrip(":")) for w in report.detail.split(";") if "found no part" in w}
-    where = {i: (o.position[0], o.position[1], o.yaw) for i, o in enumerate(scene.objects)}
-    releases = []
-    for k, step in enumerate(steps):
-        i = step.object_index
-        if k in missed or i not in where:
-            continue
-        x, y, yaw = where[i]
-        px, py = step.pick.position[:2]
-        turn = step.place.yaw() - step.pick.yaw()
-        c, s = math.cos(turn), math.sin(turn)
-        nx = step.place.position[0] + c * (x - px) - s * (y - py)
-        ny = step.place.position[1] + s * (x - px) + c * (y - py)
-        where[i] = (nx, ny, yaw + turn)
-        if i in ids:
-            releases.append((ids[i], where[i]))
+
+    def xyyaw(pose):
+        return (pose.position[0], pose.position[1], pose.yaw())
+
+    final = {ids[i]: xyyaw(p) for i, p in report.final_poses.items() if i in ids}
+    releases = [(ids[i], xyyaw(p)) for i, p in report.releases if i in ids]
     return final, releases
 
 
