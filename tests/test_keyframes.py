@@ -1,0 +1,60 @@
+"""Key frames from real little videos: still moments found whatever the frame rate."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from mlmd.keyframes import find_key_frames, still_runs
+from mlmd.model import KeyFrameKind
+from mlmd.video import decode
+
+
+def _video(path: Path, fps: float, script: list[tuple[float, tuple[int, int] | None]]) -> Path:
+    """A 160x160 video: a grey table, a red block at the scripted positions, and a
+    large moving "hand" (a beige blob) wherever the script says None (moving)."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (160, 160))
+    rng = np.random.default_rng(0)
+    t, where = 0.0, (30, 30)
+    for seconds, spot in script:
+        for k in range(round(seconds * fps)):
+            frame = np.full((160, 160, 3), 110, np.uint8) + rng.integers(0, 3, (160, 160, 3), dtype=np.uint8)
+            if spot is None:
+                x = int(20 + 120 * (k / max(1, round(seconds * fps) - 1)))
+                cv2.circle(frame, (x, 80), 28, (150, 180, 210), -1)
+            else:
+                where = spot
+            cv2.rectangle(frame, where, (where[0] + 16, where[1] + 16), (30, 30, 200), -1)
+            writer.write(frame)
+            t += 1 / fps
+    writer.release()
+    return path
+
+
+@pytest.mark.parametrize("fps", [15.0, 30.0])
+def test_start_pauses_and_end_are_found(tmp_path: Path, fps: float) -> None:
+    script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.8, (100, 110)), (0.8, None),
+              (0.6, (100, 110))]  # fmt: skip
+    video = _video(tmp_path / "demo.avi", fps, script)
+    moments = find_key_frames(video)
+    kinds = [m.kind for m in moments]
+    assert kinds == [KeyFrameKind.START, KeyFrameKind.PAUSE, KeyFrameKind.PAUSE, KeyFrameKind.END]
+    assert moments[0].index == 0
+    assert moments[-1].index == decode(video).frame_count - 1
+    times = [m.time_s for m in moments]
+    assert 1.4 < times[1] < 2.2 and 3.0 < times[2] < 3.8  # inside the two still stretches
+    assert moments[1].rgb.shape == (160, 160, 3)
+
+
+def test_a_demo_with_no_pause_has_only_start_and_end(tmp_path: Path) -> None:
+    video = _video(tmp_path / "demo.avi", 20.0, [(0.5, (30, 30)), (1.5, None), (0.5, (100, 100))])
+    assert [m.kind for m in find_key_frames(video)] == [KeyFrameKind.START, KeyFrameKind.END]
+
+
+def test_still_runs() -> None:
+    motion = np.array([0, 0.1, 0.1, 5, 5, 0.1, 0.1, 0.1, 5, 0.1])
+    assert still_runs(motion, 1.0, 2) == [(0, 3), (5, 8)]
+    assert still_runs(motion, 1.0, 1) == [(0, 3), (5, 8), (9, 10)]
