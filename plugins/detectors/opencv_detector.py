@@ -15,6 +15,15 @@ Settings (``stages.detector.settings`` in the cell config), all optional:
     class -> ``light``, ``dark`` or ``any``, for classes that shape alone cannot tell apart.
 ``min_score`` (0.0)
     detections whose shape match scores lower are dropped.
+``max_shape_distance`` (60)
+    captures without depth only: a blob farther than this from every class's template
+    (squared distance in template spreads) is no catalogue object (a hand, a shadow).
+``colour_chroma`` (0.28), ``colour_light_ratio`` (1.45), ``colour_dark_ratio`` (0.55)
+    captures without depth only: what differs from the table in colour, brightness
+    above or below it (see :mod:`.colour_segment`).
+
+A capture without depth (a demonstration's key frame) is segmented by colour instead,
+its objects placed on the table plane at their catalogue heights (:mod:`.colour_detect`).
 """
 
 from __future__ import annotations
@@ -44,15 +53,28 @@ class OpenCVDetector(Component):
         self.appearance: Mapping[str, str] = read.mapping(
             "appearance", DEFAULT_APPEARANCE, choices=("light", "dark", "any")
         )
+        self.max_distance = read.number("max_shape_distance", 60.0, low=0.0)
+        from .colour_segment import ColourSettings
+
+        self.colour = ColourSettings(
+            chroma_min=read.number("colour_chroma", 0.28, low=0.01),
+            light_ratio=read.number("colour_light_ratio", 1.45, low=1.0),
+            dark_ratio=read.number("colour_dark_ratio", 0.55, low=0.0, high=1.0),
+        )
         read.done()
         self.templates: list = []
+        self.colour_templates: list = []
 
     def configure(self) -> None:
         from .shape_features import build_templates
 
         source = self.cell.source or "cell config"
         try:
-            self.templates = build_templates(tuple(self.cell.classes), self.geometry.shape_resolution)
+            classes = tuple(self.cell.classes)
+            self.templates = build_templates(classes, self.geometry.shape_resolution)
+            self.colour_templates = build_templates(
+                classes, self.geometry.shape_resolution, filled_containers=True
+            )
         except KeyError as exc:
             raise ConfigError(
                 source,
@@ -61,10 +83,15 @@ class OpenCVDetector(Component):
             ) from None
 
     def detect(self, capture: SceneCapture) -> DetectedScene:
+        from .colour_segment import has_depth
         from .shape_features import classify, describe
 
         if not self.templates:
             self.configure()
+        k = capture.intrinsics
+        sizes_agree = capture.depth_mm.shape == capture.rgb.shape[:2] == (k.height, k.width)
+        if sizes_agree and not has_depth(capture.depth_mm):
+            return self._detect_without_depth(capture)
         table_z = self.cell.table.height
         unit = self.cell.camera.depth_unit_m
         heights = geometry.height_map(capture, table_z, unit)
@@ -88,4 +115,22 @@ class OpenCVDetector(Component):
                 )
             )
         objects.sort(key=lambda o: (o.pixel_centre[1], o.pixel_centre[0]))
+        return DetectedScene(capture=capture, objects=tuple(objects))
+
+    def _detect_without_depth(self, capture: SceneCapture) -> DetectedScene:
+        from .colour_detect import ColourDetection, detect_without_depth
+
+        job = ColourDetection(
+            cell=self.cell,
+            templates=self.colour_templates,
+            appearance=self.appearance,
+            light_threshold=self.light_threshold,
+            min_score=self.min_score,
+            max_distance=self.max_distance,
+            geometry=self.geometry,
+            colour=self.colour,
+        )
+        objects = sorted(
+            detect_without_depth(capture, job), key=lambda o: (o.pixel_centre[1], o.pixel_centre[0])
+        )
         return DetectedScene(capture=capture, objects=tuple(objects))

@@ -142,8 +142,13 @@ def radial_spectrum(hull: np.ndarray, samples: int = 256) -> np.ndarray:
     return f[2:9] / max(f[0], 1e-9)
 
 
-def template_polygons(shape: Shape) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """A class's top face at yaw 0, scale 1: (filled polygons, holes), metres."""
+def template_polygons(
+    shape: Shape, filled_containers: bool = False
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A class's top face at yaw 0, scale 1: (filled polygons, holes), metres.
+
+    With ``filled_containers`` a container is its whole outline: seen in colour alone its
+    floor and rim are one surface (its floor's height is what depth tells apart)."""
     if shape.name in LETTER_STROKES:
         size = shape.extent()[0]
         polys = [
@@ -152,7 +157,7 @@ def template_polygons(shape: Shape) -> tuple[list[np.ndarray], list[np.ndarray]]
         ]
         return polys, []
     if shape.container:
-        return [shape.outline], [shape.inner_outline()]
+        return [shape.outline], ([] if filled_containers else [shape.inner_outline()])
     return [shape.outline], []
 
 
@@ -183,12 +188,15 @@ class Template:
     spread: np.ndarray
 
 
-def build_templates(class_names: Sequence[str], res: float) -> list[Template]:
-    """Templates of the given classes from the catalogue (``KeyError`` for an unknown one)."""
+def build_templates(
+    class_names: Sequence[str], res: float, filled_containers: bool = False
+) -> list[Template]:
+    """Templates of the given classes from the catalogue (``KeyError`` for an unknown one);
+    ``filled_containers`` as in :func:`template_polygons`."""
     out = []
     for name in class_names:
         shape = shape_of(name)
-        polys, holes = template_polygons(shape)
+        polys, holes = template_polygons(shape, filled_containers)
         feats = []
         for scale in (0.93, 1.0, 1.07):
             for yaw in np.linspace(0.0, math.pi / 2, 7):

@@ -1,0 +1,136 @@
+"""The classical detector's path for captures without depth: colour blobs on the table plane.
+
+Demo key frames carry no depth. Their objects lie still on the table (or on a container's
+floor), so each blob from :mod:`.colour_segment` is a prism on a known plane: its top
+face (see :mod:`.planar`) is classified against the catalogue's shapes like a top face
+from depth, and its position is the top face's centre on the plane ``z = table (+ the
+container's floor) + the class's catalogue height``. Heights are the catalogue's for
+dragged objects and 0 for base objects (paper 3.2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mlmd.config import CellConfig
+from mlmd.model import Category, DetectedObject, SceneCapture
+from mlmd.shapes import shape_of
+
+from . import geometry
+from .categories import category_of
+from .colour_segment import Blob, ColourSettings, segment_colour, smoothed
+from .planar import bright_top, measure_flat, swept_top
+from .shape_features import Template, classify, describe
+
+_FIRST_GUESS_HEIGHT = 0.02  # m: a dragged object's top before its class is known
+
+
+@dataclass(frozen=True)
+class ColourDetection:
+    """What the depthless path needs besides the capture (set once by the detector)."""
+
+    cell: CellConfig
+    templates: Sequence[Template]
+    appearance: Mapping[str, str]
+    light_threshold: float
+    min_score: float
+    max_distance: float
+    geometry: geometry.Settings
+    colour: ColourSettings
+
+
+def pixels_per_m2(capture: SceneCapture, table_z: float) -> float:
+    """Image pixels per square metre of table near the image centre."""
+    k = capture.intrinsics
+    maps = geometry.camera_maps(k, capture.camera_pose, float(table_z))
+    depth = float(maps.table_depth[int(k.cy), int(k.cx)])
+    return (k.fx / depth) * (k.fy / depth)
+
+
+def _footprint_area(name: str) -> float:
+    outline = shape_of(name).outline
+    x, y = outline[:, 0], outline[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def detect_without_depth(capture: SceneCapture, job: ColourDetection) -> tuple[DetectedObject, ...]:
+    """Objects of a capture whose depth image is empty."""
+    cell = job.cell
+    table_z = cell.table.height
+    scale = pixels_per_m2(capture, table_z)
+    names = [t.class_name for t in job.templates]
+    containers = [n for n in names if shape_of(n).container]
+    dragged = [n for n in names if not shape_of(n).container]
+    container_px = min((_footprint_area(n) for n in containers), default=1.0) * scale
+    dragged_px = (
+        min((_footprint_area(n) for n in dragged), default=0.0) * scale,
+        max((_footprint_area(n) for n in dragged), default=0.0) * scale,
+    )
+    blobs, table = segment_colour(capture.rgb, container_px, dragged_px, job.colour)
+    image = smoothed(capture.rgb, job.colour.blur_sigma)
+    container_templates = [t for t in job.templates if t.class_name in containers]
+    dragged_templates = [t for t in job.templates if t.class_name in dragged]
+    found: list[DetectedObject | None] = []
+    for blob in blobs:
+        if blob.container:
+            found.append(_one(blob, capture, image, table_z, table.grey, container_templates, job))
+    for blob in blobs:
+        if blob.container:
+            continue
+        floor = table_z
+        if blob.inside is not None and found[blob.inside] is not None:
+            floor += shape_of(found[blob.inside].class_name).floor
+        found.append(_one(blob, capture, image, floor, table.grey, dragged_templates, job))
+    return tuple(o for o in found if o is not None)
+
+
+def _one(
+    blob: Blob,
+    capture: SceneCapture,
+    image: np.ndarray,
+    z0: float,
+    table_grey: float,
+    templates: Sequence[Template],
+    job: ColourDetection,
+) -> DetectedObject | None:
+    """Classify and place one blob: guess a height, classify, redo at the class's height."""
+    if not templates:
+        return None
+    height = max(shape_of(t.class_name).height for t in templates) if blob.container else _FIRST_GUESS_HEIGHT
+    box = tuple(float(v) for v in blob.box())
+    match = m = None
+    for _ in range(2):
+        top = _top_face(blob, capture, image, z0, height)
+        m = measure_flat(
+            top, blob.offset, z0 + height, height, capture, table_grey, box, job.geometry.shape_resolution
+        )  # type: ignore[arg-type]
+        if m is None:
+            return None
+        features = describe(m.shape_mask, m.shape_resolution)
+        if features is None:
+            return None
+        match = classify(features, m.brightness, templates, job.appearance, job.light_threshold)
+        class_height = shape_of(match.class_name).height
+        if abs(class_height - height) < 1e-4:
+            break
+        height = class_height
+    assert match is not None and m is not None
+    if match.score < job.min_score or match.distances[match.class_name] > job.max_distance:
+        return None
+    category = category_of(job.cell.classes, match.class_name)
+    if (category == Category.BASE) != blob.container:  # a container blob holds a container
+        return None
+    return geometry.detected_object(
+        m, match.class_name, category, match.score, capture, z0, job.geometry, box
+    )  # type: ignore[arg-type]
+
+
+def _top_face(blob: Blob, capture: SceneCapture, image: np.ndarray, z0: float, height: float) -> np.ndarray:
+    if blob.container:
+        return swept_top(blob.mask, blob.offset, z0, height, capture)
+    x0, y0 = blob.offset
+    h, w = blob.mask.shape
+    return bright_top(blob.mask, image[y0 : y0 + h, x0 : x0 + w])

@@ -1,0 +1,241 @@
+"""Segmenting objects from colour alone, for captures without depth (demo key frames).
+
+The table is modelled first: its colour direction (the median colour of the frame, which
+is mostly table) and its brightness along that direction at every pixel (a quadratic
+surface in log brightness, fitted robustly to block medians, so vignetting, light
+gradients and texture do not move it). Every pixel is then described relative to the
+table under it:
+
+* ``ratio``: its brightness along the table's colour over the table's (a shadow lowers
+  it, a white object raises it),
+* ``chroma``: the part of its colour off the table's colour direction, over the table's
+  brightness (shadows and shading do not change it; a coloured object does).
+
+Objects are what differs from the table: ``foreground = chroma > chroma_min or ratio >
+light_ratio or ratio < dark_ratio``. Containers are the large foreground components;
+each keeps the pixels of its own colour (a container's rim, walls and floor share one),
+filled, so the objects inside it stay apart from it. Dragged objects are what is left of
+the bright or coloured pixels (never the merely dark: shadows are dark). Components that
+touch the image border (the demonstrator's arm comes in from there) or are larger than
+any catalogue object are not objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ColourSettings:
+    """Thresholds of the colour segmentation (ratios and chroma are relative to the table)."""
+
+    chroma_min: float = 0.28  # off-table colour over the table's brightness: an object
+    light_ratio: float = 1.45  # brighter than this times the table: an object
+    dark_ratio: float = 0.55  # darker than this times the table: a dark object or a shadow
+    own_chroma: float = 0.3  # a container's own pixels: this close to its colour...
+    own_ratio: tuple[float, float] = (0.35, 1.3)  # ...and this bright relative to it
+    blur_sigma: float = 1.0  # pixels: noise suppression before any threshold
+
+
+@dataclass(frozen=True)
+class TableModel:
+    """The table's colour direction (unit RGB) and its brightness along it per pixel."""
+
+    direction: np.ndarray
+    level: np.ndarray  # (H, W) float32, brightness of the bare table under each pixel
+    grey: float  # median grey level of the table (the light/dark rule's reference)
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One object candidate: its image mask (a crop at ``offset`` = (x, y)), whether it is
+    a container (its filled outline) or a dragged object, and for a dragged object the
+    index of the container blob it lies in (``None`` on the table)."""
+
+    mask: np.ndarray
+    offset: tuple[int, int]
+    container: bool
+    inside: int | None = None
+
+    def box(self) -> tuple[int, int, int, int]:
+        """(x1, y1, x2, y2) of the mask's pixels in the image, exclusive at the far side."""
+        ys, xs = np.nonzero(self.mask)
+        x0, y0 = self.offset
+        return int(xs.min()) + x0, int(ys.min()) + y0, int(xs.max()) + x0 + 1, int(ys.max()) + y0 + 1
+
+
+def has_depth(depth: np.ndarray, min_fraction: float = 0.05) -> bool:
+    """Whether a depth image holds readings (a demo frame's is all zero)."""
+    step = depth[::4, ::4]
+    return float(np.count_nonzero(step)) >= min_fraction * step.size
+
+
+def smoothed(rgb: np.ndarray, sigma: float) -> np.ndarray:
+    """The image as float32 with sensor noise blurred away."""
+    f = rgb.astype(np.float32)
+    return cv2.GaussianBlur(f, (0, 0), sigma) if sigma > 0 else f
+
+
+def table_model(image: np.ndarray, block: int = 16) -> TableModel:
+    """Fit the table's colour and brightness surface to a (smoothed, float) RGB image."""
+    h, w = image.shape[:2]
+    bh, bw = h // block, w // block
+    # block medians over a quarter of each block's pixels: texture, holes and noise gone
+    cells = image[: bh * block : 2, : bw * block : 2].reshape(bh, block // 2, bw, block // 2, 3)
+    med = np.median(cells.transpose(0, 2, 1, 3, 4).reshape(bh, bw, -1, 3), axis=2)
+    flat = med.reshape(-1, 3)
+    colour = np.median(flat, axis=0)
+    direction = colour / max(float(np.linalg.norm(colour)), 1e-6)
+    level = flat @ direction
+    chroma = np.linalg.norm(flat - level[:, None] * direction, axis=1) / np.maximum(level, 1e-6)
+    typical = float(np.median(level))
+    good = (chroma < 0.15) & (level > 0.6 * typical) & (level < 1.6 * typical)
+    vv, uu = np.mgrid[0:bh, 0:bw].astype(np.float64)
+    u = ((uu + 0.5) * block / w - 0.5).ravel()
+    v = ((vv + 0.5) * block / h - 0.5).ravel()
+    basis = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=1)
+    target = np.log(np.maximum(level, 1e-3))
+    coef = np.zeros(6)
+    coef[0] = np.log(max(typical, 1e-3))
+    for _ in range(3):
+        if good.sum() < 12:
+            break
+        coef, *_ = np.linalg.lstsq(basis[good], target[good], rcond=None)
+        resid = target - basis @ coef
+        spread = 1.4826 * float(np.median(np.abs(resid[good]))) + 0.02
+        good = good & (np.abs(resid) < 3 * spread)
+    # evaluate the surface per pixel
+    pu = (np.arange(w, dtype=np.float32) + 0.5) / w - 0.5
+    pv = (np.arange(h, dtype=np.float32) + 0.5) / h - 0.5
+    PU, PV = np.meshgrid(pu, pv)
+    c = coef.astype(np.float32)
+    surface = np.exp(c[0] + c[1] * PU + c[2] * PV + c[3] * PU * PU + c[4] * PU * PV + c[5] * PV * PV)
+    grey_cells = flat[good] if good.any() else flat
+    grey = float(np.median(grey_cells @ np.array([0.299, 0.587, 0.114])))
+    return TableModel(direction.astype(np.float32), surface.astype(np.float32), grey)
+
+
+def relative_to(image: np.ndarray, direction: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ratio, chroma) of every pixel against a colour ``direction`` of brightness ``level``."""
+    along = image @ direction
+    off = image - along[..., None] * direction
+    chroma = np.sqrt(np.einsum("...c,...c->...", off, off))
+    level = np.maximum(level, 1.0)
+    return along / level, chroma / level
+
+
+def _touches_border(stats_row: np.ndarray, w: int, h: int) -> bool:
+    x, y, bw, bh = stats_row[:4]
+    return x <= 0 or y <= 0 or x + bw >= w or y + bh >= h
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """The mask with every enclosed hole filled (uint8 0/255)."""
+    padded = np.pad(mask, 1)
+    flood = padded.copy()
+    ff = np.zeros((flood.shape[0] + 2, flood.shape[1] + 2), np.uint8)
+    cv2.floodFill(flood, ff, (0, 0), 255)
+    holes = cv2.bitwise_not(flood)[1:-1, 1:-1]
+    return cv2.bitwise_or(mask, holes)
+
+
+def segment_colour(
+    rgb: np.ndarray,
+    container_area_px: float,
+    dragged_area_px: tuple[float, float],
+    settings: ColourSettings = ColourSettings(),
+) -> tuple[list[Blob], TableModel]:
+    """Object candidates of a depthless frame and the table model they were found against.
+
+    ``container_area_px`` is the smallest container's footprint in pixels (larger
+    components are containers); ``dragged_area_px`` the (smallest, largest) dragged
+    object's, which bound what a dragged blob may be.
+    """
+    h, w = rgb.shape[:2]
+    image = smoothed(rgb, settings.blur_sigma)
+    table = table_model(image)
+    ratio, chroma = relative_to(image, table.direction, table.level)
+    col = (chroma > settings.chroma_min) | (ratio > settings.light_ratio)
+    fg = col | (ratio < settings.dark_ratio)
+    k9 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
+    big = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, k9)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(big, connectivity=8)
+    blobs: list[Blob] = []
+    own_any = np.zeros((h, w), bool)
+    for label in range(1, n):
+        if stats[label, cv2.CC_STAT_AREA] < 0.5 * container_area_px:
+            continue
+        if _touches_border(stats[label], w, h):
+            continue
+        blob = _container(image, labels == label, stats[label], settings, container_area_px)
+        if blob is None:
+            continue
+        x0, y0 = blob.offset
+        mh, mw = blob.mask.shape
+        own_any[y0 : y0 + mh, x0 : x0 + mw] |= blob.own
+        blobs.append(Blob(blob.mask, blob.offset, True))
+    small = (col & ~own_any).astype(np.uint8)
+    small = cv2.morphologyEx(small, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(small, connectivity=8)
+    lo, hi = dragged_area_px
+    containers = list(blobs)
+    for label in range(1, n):
+        area = stats[label, cv2.CC_STAT_AREA]
+        if area < 0.3 * lo or area > 2.2 * hi or _touches_border(stats[label], w, h):
+            continue
+        x, y, bw, bh = (int(v) for v in stats[label, :4])
+        mask = (labels[y : y + bh, x : x + bw] == label).astype(np.uint8) * 255
+        blobs.append(Blob(mask, (x, y), False, _container_under(mask, (x, y), containers)))
+    return blobs, table
+
+
+@dataclass(frozen=True)
+class _ContainerBlob:
+    mask: np.ndarray
+    own: np.ndarray
+    offset: tuple[int, int]
+
+
+def _container(
+    image: np.ndarray, component: np.ndarray, stats_row: np.ndarray, settings: ColourSettings, area_px: float
+) -> _ContainerBlob | None:
+    """A container from a large foreground component: its own-coloured pixels, filled."""
+    x, y, bw, bh = (int(v) for v in stats_row[:4])
+    pad = 2
+    h, w = component.shape
+    x0, y0 = max(x - pad, 0), max(y - pad, 0)
+    x1, y1 = min(x + bw + pad, w), min(y + bh + pad, h)
+    comp = component[y0:y1, x0:x1]
+    crop = image[y0:y1, x0:x1]
+    colour = np.median(crop[comp], axis=0)
+    norm = max(float(np.linalg.norm(colour)), 1e-6)
+    ratio, chroma = relative_to(crop, colour / norm, np.full(comp.shape, norm, np.float32))
+    lo, hi = settings.own_ratio
+    own = comp & (chroma < settings.own_chroma) & (ratio > lo) & (ratio < hi)
+    own_u8 = cv2.morphologyEx(own.astype(np.uint8) * 255, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(own_u8, connectivity=8)
+    if n < 2:
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    filled = fill_holes((labels == best).astype(np.uint8) * 255)
+    if cv2.countNonZero(filled) < 0.5 * area_px:
+        return None
+    return _ContainerBlob(filled, own & (filled > 0), (x0, y0))
+
+
+def _container_under(mask: np.ndarray, offset: tuple[int, int], containers: list[Blob]) -> int | None:
+    """The index of the container whose filled outline holds most of ``mask``."""
+    ys, xs = np.nonzero(mask)
+    xs, ys = xs + offset[0], ys + offset[1]
+    for i, c in enumerate(containers):
+        cx, cy = c.offset
+        ch, cw = c.mask.shape
+        inside = (xs >= cx) & (xs < cx + cw) & (ys >= cy) & (ys < cy + ch)
+        if inside.mean() < 0.8:
+            continue
+        if (c.mask[ys[inside] - cy, xs[inside] - cx] > 0).mean() > 0.8:
+            return i
+    return None
