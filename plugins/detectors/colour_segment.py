@@ -164,32 +164,83 @@ def segment_colour(
     big = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, k9)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(big, connectivity=8)
     blobs: list[Blob] = []
-    own_any = np.zeros((h, w), bool)
+    foreign = np.zeros((h, w), bool)  # inside containers: what is not the container's colour
+    inside = np.zeros((h, w), bool)
     for label in range(1, n):
         if stats[label, cv2.CC_STAT_AREA] < 0.5 * container_area_px:
             continue
         if _touches_border(stats[label], w, h):
             continue
-        blob = _container(image, labels == label, stats[label], settings, container_area_px)
+        blob = _container(
+            image, table.level, chroma, labels == label, stats[label], settings, container_area_px
+        )
         if blob is None:
             continue
         x0, y0 = blob.offset
         mh, mw = blob.mask.shape
-        own_any[y0 : y0 + mh, x0 : x0 + mw] |= blob.own
+        filled = blob.mask > 0
+        inside[y0 : y0 + mh, x0 : x0 + mw] |= filled
+        foreign[y0 : y0 + mh, x0 : x0 + mw] |= filled & ~blob.own
         blobs.append(Blob(blob.mask, blob.offset, True))
-    small = (col & ~own_any).astype(np.uint8)
+    # dragged objects: off the table's colour outside containers, off the container's inside
+    small = np.where(inside, foreign, col).astype(np.uint8)
     small = cv2.morphologyEx(small, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(small, connectivity=8)
     lo, hi = dragged_area_px
     containers = list(blobs)
     for label in range(1, n):
         area = stats[label, cv2.CC_STAT_AREA]
-        if area < 0.3 * lo or area > 2.2 * hi or _touches_border(stats[label], w, h):
+        if area < 0.3 * lo or area > 6 * hi or _touches_border(stats[label], w, h):
             continue
         x, y, bw, bh = (int(v) for v in stats[label, :4])
         mask = (labels[y : y + bh, x : x + bw] == label).astype(np.uint8) * 255
-        blobs.append(Blob(mask, (x, y), False, _container_under(mask, (x, y), containers)))
+        pieces = [(mask, (x, y))]
+        if area > 1.25 * hi:  # touching objects: cut them apart at colour edges
+            pieces = split_at_edges(mask, (x, y), image, 0.3 * lo)
+        for piece, offset in pieces:
+            if cv2.countNonZero(piece) > 2.2 * hi:  # larger than any object: an arm, a sleeve
+                continue
+            blobs.append(Blob(piece, offset, False, _container_under(piece, offset, containers)))
     return blobs, table
+
+
+def split_at_edges(
+    mask: np.ndarray, offset: tuple[int, int], image: np.ndarray, min_area: float
+) -> list[tuple[np.ndarray, tuple[int, int]]]:
+    """Split a blob of touching objects where the colour changes sharply (their outlines,
+    a top face's edge against its side): the pieces larger than ``min_area``, grown back
+    over the edges within the blob."""
+    x, y = offset
+    h, w = mask.shape
+    crop = image[y : y + h, x : x + w]
+    gx = cv2.Sobel(crop, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(crop, cv2.CV_32F, 0, 1, ksize=3)
+    grad = np.sqrt((gx * gx + gy * gy).sum(axis=2))
+    intensity = np.sqrt((crop * crop).sum(axis=2))
+    reference = float(np.median(intensity[mask > 0]))
+    interior = (mask > 0) & (grad < 0.6 * reference)
+    interior = cv2.morphologyEx(interior.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(interior, connectivity=4)
+    keep = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_area]
+    if len(keep) < 2:
+        return [(mask, offset)]
+    # grow the pieces back over the edge pixels, each to its nearest piece
+    seeds = np.zeros((h, w), np.int32)
+    for j, i in enumerate(keep, start=1):
+        seeds[labels == i] = j
+    dist_labels = np.zeros((h, w), np.int32)
+    _, nearest = cv2.distanceTransformWithLabels(
+        (seeds == 0).astype(np.uint8), cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    seed_ids = seeds[seeds > 0]
+    order = np.zeros(int(nearest.max()) + 1, np.int32)
+    order[nearest[seeds > 0]] = seed_ids
+    dist_labels = order[nearest]
+    out = []
+    for j in range(1, len(keep) + 1):
+        piece = ((dist_labels == j) & (mask > 0)).astype(np.uint8) * 255
+        out.append((piece, offset))
+    return out
 
 
 @dataclass(frozen=True)
@@ -200,7 +251,13 @@ class _ContainerBlob:
 
 
 def _container(
-    image: np.ndarray, component: np.ndarray, stats_row: np.ndarray, settings: ColourSettings, area_px: float
+    image: np.ndarray,
+    table_level: np.ndarray,
+    table_chroma: np.ndarray,
+    component: np.ndarray,
+    stats_row: np.ndarray,
+    settings: ColourSettings,
+    area_px: float,
 ) -> _ContainerBlob | None:
     """A container from a large foreground component: its own-coloured pixels, filled."""
     x, y, bw, bh = (int(v) for v in stats_row[:4])
@@ -212,9 +269,24 @@ def _container(
     crop = image[y0:y1, x0:x1]
     colour = np.median(crop[comp], axis=0)
     norm = max(float(np.linalg.norm(colour)), 1e-6)
-    ratio, chroma = relative_to(crop, colour / norm, np.full(comp.shape, norm, np.float32))
+    direction = colour / norm
+    along = crop @ direction
+    off = np.sqrt((np.einsum("...c,...c->...", crop, crop) - along * along).clip(0))
+    # hue is judged relative to the pixel's own brightness, brightness relative to the
+    # container's, but neither finer than the table's brightness: a black container's
+    # colour is mostly noise, which must not make its pixels foreign
+    level = table_level[y0:y1, x0:x1]
     lo, hi = settings.own_ratio
-    own = comp & (chroma < settings.own_chroma) & (ratio > lo) & (ratio < hi)
+    close = ((along > lo * norm) & (along < hi * norm)) | (
+        np.abs(along - norm) < 0.35 * np.maximum(level, norm)
+    )
+    own = comp & (off < settings.own_chroma * np.maximum(along, level)) & close
+    # a container whose colour is off the table's (a black one on a green mat) does not
+    # own the table-coloured shadow it casts
+    off_table = table_chroma[y0:y1, x0:x1]
+    typical = float(np.median(off_table[comp]))
+    if typical > 0.1:
+        own &= off_table > 0.5 * typical
     own_u8 = cv2.morphologyEx(own.astype(np.uint8) * 255, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(own_u8, connectivity=8)
     if n < 2:
