@@ -1,0 +1,171 @@
+"""The opencv detector on captures without depth (demo key frames): colour segmentation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+import pytest
+from mlmd_plugins.detectors.colour_segment import has_depth, table_model
+
+from mlmd.camera import project
+from mlmd.config import ConfigError
+from mlmd.model import Category, SceneCapture
+from mlmd.shapes import shape_of
+from tests.test_detect_opencv import ALL_CLASSES, detector, match
+from tests.test_detect_scenes import Prism, draw_scene
+
+
+def depthless(capture: SceneCapture) -> SceneCapture:
+    return dataclasses.replace(capture, depth_mm=np.zeros_like(capture.depth_mm))
+
+
+def expected_z(prism: Prism, inside: Prism | None = None) -> float:
+    """Where the detector puts an object without depth: on the table (or the container's
+    floor) plus the class's catalogue height; base objects on the table."""
+    shape = shape_of(prism.class_name)
+    if shape.container:
+        return 0.0
+    floor = shape_of(inside.class_name).floor if inside else 0.0
+    return floor + shape.height
+
+
+@pytest.mark.parametrize("light", [1.0, 0.4])
+def test_every_class_is_found_without_depth_at_its_place(light: float) -> None:
+    scene = detector().detect(depthless(draw_scene(ALL_CLASSES, light=light)))
+    assert len(scene.objects) == len(ALL_CLASSES)
+    for prism in ALL_CLASSES:
+        obj = match(scene, prism)
+        assert obj.class_name == prism.class_name
+        # drawn scenes show a container's sides from half its height only, which the sweep
+        # (made for sides down to the table) over-corrects by a few millimetres
+        limit = 0.004 if shape_of(prism.class_name).container else 0.002
+        assert math.hypot(obj.position[0] - prism.x, obj.position[1] - prism.y) < limit
+        assert obj.position[2] == pytest.approx(expected_z(prism), abs=1e-9)
+        base = obj.category == Category.BASE
+        assert obj.height == pytest.approx(0.0 if base else shape_of(prism.class_name).height)
+        assert obj.crop.size > 0
+
+
+def test_objects_inside_a_container_are_found_apart_from_it_without_depth() -> None:
+    container = Prism("white_container", 0.40, 0.05, 0.1, colour=(235, 235, 230))
+    floor = shape_of("white_container").floor
+    inside = [
+        Prism("pentagon", 0.38, 0.03, 0.4, colour=(30, 60, 200), z=floor),
+        Prism("square", 0.425, 0.075, 0.2, colour=(200, 40, 30), z=floor),
+    ]
+    outside = Prism("round", 0.40, -0.12, colour=(40, 200, 60))
+    scene = detector().detect(depthless(draw_scene([container, *inside, outside])))
+    assert sorted(o.class_name for o in scene.objects) == ["pentagon", "round", "square", "white_container"]
+    for prism in inside:
+        obj = match(scene, prism)
+        assert obj.class_name == prism.class_name
+        assert math.hypot(obj.position[0] - prism.x, obj.position[1] - prism.y) < 0.002
+        assert obj.position[2] == pytest.approx(expected_z(prism, container))
+    assert match(scene, outside).position[2] == pytest.approx(expected_z(outside))
+
+
+def _arm(capture: SceneCapture, colour=(190, 140, 110)) -> SceneCapture:
+    """A forearm and hand: a wide band from the image's right border onto the table."""
+    rgb = capture.rgb.copy()
+    cv2.fillPoly(
+        rgb, [np.array([[640, 250], [640, 340], [420, 330], [380, 300], [420, 270]], np.int32)], colour
+    )
+    return dataclasses.replace(capture, rgb=rgb)
+
+
+def test_an_arm_coming_in_from_the_border_is_not_an_object() -> None:
+    prisms = [Prism("square", 0.30, 0.15, 0.3), Prism("round", 0.30, -0.15, colour=(40, 200, 60))]
+    scene = detector().detect(_arm(depthless(draw_scene(prisms))))
+    assert sorted(o.class_name for o in scene.objects) == ["round", "square"]
+
+
+def test_blobs_that_match_no_catalogue_shape_are_not_objects() -> None:
+    capture = depthless(draw_scene([Prism("hexagon", 0.45, 0.0, colour=(200, 90, 20))]))
+    rgb = capture.rgb.copy()
+    cv2.rectangle(rgb, (150, 150), (156, 215), (30, 170, 190), -1)  # a thin stick, 7 x 66 px
+    cv2.circle(rgb, (480, 480), 55, (230, 200, 30), -1)  # a disc far larger than any object
+    scene = detector().detect(dataclasses.replace(capture, rgb=rgb))
+    assert [o.class_name for o in scene.objects] == ["hexagon"]
+
+
+def test_a_capture_with_depth_still_reads_heights_from_depth() -> None:
+    tall = Prism("square", 0.40, 0.0, 0.2, height=0.040)
+    capture = draw_scene([tall])
+    with_depth = detector().detect(capture).objects
+    without = detector().detect(depthless(capture)).objects
+    assert [o.class_name for o in with_depth] == [o.class_name for o in without] == ["square"]
+    assert with_depth[0].height == pytest.approx(0.040, abs=0.002)  # eq. (2)
+    assert without[0].height == pytest.approx(shape_of("square").height)  # the catalogue's
+
+
+def test_nearly_empty_depth_counts_as_no_depth() -> None:
+    depth = np.zeros((640, 640), np.uint16)
+    assert not has_depth(depth)
+    depth[::40, ::40] = 450  # a few stray readings
+    assert not has_depth(depth)
+    depth[:, :] = 450
+    assert has_depth(depth)
+
+
+def test_the_table_model_follows_a_light_gradient() -> None:
+    h = w = 640
+    ramp = np.linspace(0.6, 1.4, w, dtype=np.float32)[None, :, None]
+    image = np.broadcast_to(np.array([40.0, 80.0, 60.0], np.float32) * ramp, (h, w, 3)).copy()
+    image[200:300, 200:300] = (220, 220, 215)  # an object does not bend the table's level
+    model = table_model(image)
+    expected = float(np.linalg.norm([40.0, 80.0, 60.0]))
+    assert model.level[100, 20] == pytest.approx(expected * ramp[0, 20, 0], rel=0.03)
+    assert model.level[250, 250] == pytest.approx(expected * ramp[0, 250, 0], rel=0.03)
+    assert np.dot(model.direction, [40, 80, 60]) / expected == pytest.approx(1.0, abs=1e-3)
+
+
+@pytest.mark.parametrize(
+    "key", ["colour_chroma", "colour_light_ratio", "colour_dark_ratio", "max_shape_distance"]
+)
+def test_bad_colour_settings_name_their_key(key: str) -> None:
+    with pytest.raises(ConfigError, match=key):
+        detector({key: "much"})
+
+
+def _synthetic_frame(lighting: str, table_kind: str, seed: int):
+    from mlmd_plugins.synthetic.camera import CameraModel
+    from mlmd_plugins.synthetic.render import Renderer, sample_look
+    from mlmd_plugins.synthetic.scene import PlacedObject
+
+    from tests.test_detect_scenes import sim_cell
+
+    cell = sim_cell()
+    floor = shape_of("black_container").floor
+    objects = (
+        PlacedObject(0, "black_container", 0.33, 0.12, 0.1, 1.0, 0.03, (0.07, 0.07, 0.08)),
+        PlacedObject(1, "white_container", 0.46, -0.12, -0.2, 1.0, 0.03, (0.9, 0.9, 0.88)),
+        PlacedObject(2, "flower", 0.33, 0.12, 0.5, 1.0, 0.02, (0.95, 0.8, 0.12), z=floor),
+        PlacedObject(3, "letter_e", 0.48, 0.10, 1.0, 1.0, 0.015, (0.12, 0.30, 0.78)),
+        PlacedObject(4, "hexagon", 0.30, -0.10, 0.3, 1.0, 0.025, (0.80, 0.12, 0.10)),
+    )
+    rng = np.random.default_rng(seed)
+    look = dataclasses.replace(sample_look(rng, lighting), table_kind=table_kind)
+    frame = Renderer(CameraModel.from_cell(cell), look, cell.table.height, cell.table).render(objects)
+    k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
+    return SceneCapture(frame.rgb, np.zeros(frame.rgb.shape[:2], np.uint16), k, pose), objects, (k, pose)
+
+
+@pytest.mark.parametrize(
+    ("lighting", "table_kind"), [("bright", "breadboard"), ("dim", "cutting_mat"), ("dim", "wood")]
+)
+def test_a_synthetic_frame_without_depth(lighting: str, table_kind: str) -> None:
+    capture, objects, (k, pose) = _synthetic_frame(lighting, table_kind, seed=3)
+    scene = detector().detect(capture)
+    assert sorted(o.class_name for o in scene.objects) == sorted(o.class_name for o in objects)
+    for truth in objects:
+        # an object inside a container shares its centre: the nearest of its class
+        same = [o for o in scene.objects if o.class_name == truth.class_name]
+        obj = min(same, key=lambda o: math.hypot(o.position[0] - truth.x, o.position[1] - truth.y))
+        limit = 0.012 if truth.is_container else 0.004  # containers: shadows blur their edge
+        assert math.hypot(obj.position[0] - truth.x, obj.position[1] - truth.y) < limit
+    # the pixel centre is the position's projection
+    u, v, _ = project(np.array([scene.objects[0].position]), k, pose)[0]
+    assert scene.objects[0].pixel_centre == pytest.approx((u, v), abs=1e-6)
