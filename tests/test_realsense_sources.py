@@ -212,3 +212,22 @@ def test_demo_source_records_demo_mp4_when_the_folder_has_none(rs, tmp_path):
     made.clear()
     again = source.get_demo(JobRequest("j3", tmp_path))
     assert again == probe_video(tmp_path / "demo.mp4") and made == []
+
+
+def test_a_cell_selecting_realsense_fails_to_build_with_the_config_file_named(monkeypatch, tmp_path):
+    from mlmd.plugins import Plugins
+
+    text = (
+        shipped_config()
+        .read_text()
+        .replace("scene_source: {use: synthetic}", "scene_source: {use: realsense}")
+    )
+    path = tmp_path / "cell.yaml"
+    path.write_text(text)
+    cell = load_cell_config(path)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)
+    with pytest.raises(ConfigError) as err:
+        Plugins.for_cell(cell).build(cell, "scene_source", tmp_path / "data")
+    assert str(err.value).startswith(
+        f"{path}: stages.scene_source.use: the realsense plugin needs pyrealsense2"
+    )
