@@ -33,7 +33,7 @@ class ColourSettings:
     """Thresholds of the colour segmentation (ratios and chroma are relative to the table)."""
 
     chroma_min: float = 0.28  # off-table colour over the table's brightness: an object
-    light_ratio: float = 1.45  # brighter than this times the table: an object
+    light_ratio: float = 1.3  # brighter than this times the table: an object
     dark_ratio: float = 0.55  # darker than this times the table: a dark object or a shadow
     own_chroma: float = 0.3  # a container's own pixels: this close to its colour...
     own_ratio: tuple[float, float] = (0.35, 1.3)  # ...and this bright relative to it
