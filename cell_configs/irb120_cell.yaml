@@ -5,8 +5,9 @@
 name: irb120-cell-1
 
 camera:
-  # Replace with your camera's calibration; these are a D435 colour stream at 640x640.
-  intrinsics: {width: 640, height: 640, fx: 462.0, fy: 462.0, cx: 320.0, cy: 320.0}
+  # Replace with your camera's calibration (mlmd calibrate intrinsics). A D435's colour
+  # stream has no 640x640 mode; 640x480 is the nearest to the paper's frames.
+  intrinsics: {width: 640, height: 480, fx: 615.0, fy: 615.0, cx: 320.0, cy: 240.0}
   pose: {xyz: [0.40, 0.0, 0.45], rpy_deg: [180.0, 0.0, -90.0]}
   depth_unit_m: 0.001
 
