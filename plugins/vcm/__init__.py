@@ -42,13 +42,17 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-fraction", type=float, default=0.2)
     parser.add_argument("--epochs", type=int, default=60)
     parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--lr", type=float, default=5e-4)
-    parser.add_argument("--patience", type=int, default=15, help="early stopping: epochs without improvement")
+    parser.add_argument("--lr", type=float, default=1.5e-3)
+    parser.add_argument("--warmup-epochs", type=int, default=3)
+    parser.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement")
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--size", type=int, default=112, help="letterboxed frame side (multiple of 16)")
-    parser.add_argument("--dim", type=int, default=192)
+    parser.add_argument("--dim", type=int, default=128)
     parser.add_argument("--depth", type=int, default=4)
-    parser.add_argument("--heads", type=int, default=3)
+    parser.add_argument("--heads", type=int, default=4)
+    parser.add_argument("--dropout", type=float, default=0.0)
+    parser.add_argument("--drop-path", type=float, default=0.05)
+    parser.add_argument("--no-motion", action="store_true", help="RGB only, no frame-difference channels")
     parser.add_argument("--normalisation", choices=("clip", "fixed"), default="clip")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -69,6 +73,7 @@ def settings_from_args(args: argparse.Namespace):
         epochs=args.epochs,
         batch_size=args.batch_size,
         lr=args.lr,
+        warmup_epochs=args.warmup_epochs,
         patience=args.patience,
         val_fraction=args.val_fraction,
         seed=args.seed,

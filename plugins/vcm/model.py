@@ -28,12 +28,19 @@ class VcmConfig:
     frames: int = 8
     image_size: int = 112
     patch: int = 16
-    dim: int = 192
+    dim: int = 128
     depth: int = 4
-    heads: int = 3
+    heads: int = 4
     mlp_ratio: float = 4.0
-    dropout: float = 0.1
-    drop_path: float = 0.1
+    dropout: float = 0.0  # tiny datasets underfit on a CPU budget before they overfit
+    drop_path: float = 0.05
+    #: also feed each frame's difference to the previous sampled frame (3 more input
+    #: channels): the hand and the moved objects stand out from the static table
+    motion: bool = True
+
+    @property
+    def in_channels(self) -> int:
+        return 6 if self.motion else 3
 
     @property
     def grid(self) -> int:
@@ -126,14 +133,17 @@ class DividedBlock(nn.Module):
 
 
 class TimeSformer(nn.Module):
-    """Video (B, T, 3, H, W) float -> class logits (B, num_classes)."""
+    """Video (B, T, 3, H, W) float -> class logits (B, num_classes).
+
+    With ``cfg.motion`` the frame differences are stacked onto the RGB channels here,
+    so callers always pass plain RGB clips."""
 
     def __init__(self, cfg: VcmConfig) -> None:
         super().__init__()
         if cfg.image_size % cfg.patch:
             raise ValueError(f"image_size {cfg.image_size} is not a multiple of patch {cfg.patch}")
         self.cfg = cfg
-        self.patch_embed = nn.Conv2d(3, cfg.dim, kernel_size=cfg.patch, stride=cfg.patch)
+        self.patch_embed = nn.Conv2d(cfg.in_channels, cfg.dim, kernel_size=cfg.patch, stride=cfg.patch)
         self.cls_token = nn.Parameter(torch.zeros(1, 1, cfg.dim))
         # index 0 is the CLS token's position, the rest the patch grid in row order
         self.pos_embed = nn.Parameter(torch.zeros(1, cfg.grid * cfg.grid + 1, cfg.dim))
@@ -175,6 +185,9 @@ class TimeSformer(nn.Module):
         return te.transpose(1, 2)
 
     def forward(self, video: torch.Tensor) -> torch.Tensor:
+        if self.cfg.motion:
+            diff = video[:, 1:] - video[:, :-1]
+            video = torch.cat([video, torch.cat([torch.zeros_like(video[:, :1]), diff], dim=1)], dim=2)
         b, t, c, h, w = video.shape
         p = self.cfg.patch
         if h % p or w % p:
@@ -212,7 +225,9 @@ def count_flops(cfg: VcmConfig, frames: int | None = None, image_size: int | Non
     g = side // cfg.patch
     n, d, h = g * g, cfg.dim, int(cfg.dim * cfg.mlp_ratio)
     tokens = t * n
-    flops = 2 * tokens * (3 * cfg.patch * cfg.patch) * d + tokens * d  # patch conv + bias
+    flops = 2 * tokens * (cfg.in_channels * cfg.patch * cfg.patch) * d + tokens * d  # patch conv + bias
+    if cfg.motion:
+        flops += t * 3 * side * side  # the frame differences
     flops += 2 * tokens * d  # space and time embedding adds
 
     def attention(groups: int, length: int) -> int:

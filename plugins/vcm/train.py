@@ -55,11 +55,11 @@ class TrainSettings:
     model: VcmConfig = field(default_factory=VcmConfig)
     epochs: int = 60
     batch_size: int = 8
-    lr: float = 5e-4  # the paper's initial learning rate
+    lr: float = 1.5e-3  # the paper's 5e-4 was for batch 32 on a V100; a small model takes more
     weight_decay: float = 0.05
     warmup_epochs: int = 3
     label_smoothing: float = 0.1
-    patience: int = 15
+    patience: int = 20
     val_fraction: float = 0.2
     seed: int = 0
     threads: int = 2
