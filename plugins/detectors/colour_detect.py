@@ -69,8 +69,8 @@ def detect_without_depth(capture: SceneCapture, job: ColourDetection) -> tuple[D
         min((_footprint_area(n) for n in dragged), default=0.0) * scale,
         max((_footprint_area(n) for n in dragged), default=0.0) * scale,
     )
-    blobs, table = segment_colour(capture.rgb, container_px, dragged_px, job.colour)
     image = smoothed(capture.rgb, job.colour.blur_sigma)
+    blobs, table = segment_colour(image, container_px, dragged_px, job.colour)
     container_templates = [t for t in job.templates if t.class_name in containers]
     dragged_templates = [t for t in job.templates if t.class_name in dragged]
     found: list[DetectedObject | None] = []

@@ -120,9 +120,10 @@ def table_model(image: np.ndarray, block: int = 16) -> TableModel:
 
 def relative_to(image: np.ndarray, direction: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(ratio, chroma) of every pixel against a colour ``direction`` of brightness ``level``."""
-    along = image @ direction
-    off = image - along[..., None] * direction
-    chroma = np.sqrt(np.einsum("...c,...c->...", off, off))
+    shape = image.shape[:2]
+    along = cv2.transform(image, direction.reshape(1, 3).astype(np.float32)).reshape(shape)
+    power = cv2.transform(image * image, np.ones((1, 3), np.float32)).reshape(shape)
+    chroma = np.sqrt(np.maximum(power - along * along, 0.0))
     level = np.maximum(level, 1.0)
     return along / level, chroma / level
 
@@ -143,19 +144,19 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
 
 
 def segment_colour(
-    rgb: np.ndarray,
+    image: np.ndarray,
     container_area_px: float,
     dragged_area_px: tuple[float, float],
     settings: ColourSettings = ColourSettings(),
 ) -> tuple[list[Blob], TableModel]:
-    """Object candidates of a depthless frame and the table model they were found against.
+    """Object candidates of a depthless frame (:func:`smoothed`) and the table model they
+    were found against.
 
     ``container_area_px`` is the smallest container's footprint in pixels (larger
     components are containers); ``dragged_area_px`` the (smallest, largest) dragged
     object's, which bound what a dragged blob may be.
     """
-    h, w = rgb.shape[:2]
-    image = smoothed(rgb, settings.blur_sigma)
+    h, w = image.shape[:2]
     table = table_model(image)
     ratio, chroma = relative_to(image, table.direction, table.level)
     col = (chroma > settings.chroma_min) | (ratio > settings.light_ratio)
