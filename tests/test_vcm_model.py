@@ -91,3 +91,20 @@ def test_flop_count_covers_torch_counted_matmuls_and_attention():
     assert torch_flops <= ours <= 1.15 * torch_flops
     # the attention terms matter: a count without them would fall short of torch's
     assert count_flops(cfg, frames=8) > 2 * ours * 0.95
+
+
+def test_motion_channels_are_frame_differences_built_inside_the_model():
+    cfg = VcmConfig(frames=3, image_size=32, dim=32, depth=1, heads=2, motion=True)
+    model = TimeSformer(cfg).eval()
+    assert model.patch_embed.in_channels == 6
+    still = torch.randn(1, 1, 3, 32, 32).repeat(1, 3, 1, 1, 1)
+    # the difference channels of a still clip are zero: their kernel weights cannot matter
+    with torch.no_grad():
+        before = model(still)
+        model.patch_embed.weight[:, 3:] += 1.0
+        assert torch.allclose(before, model(still), atol=1e-5)
+        moving = still.clone()
+        moving[:, 2] += torch.randn(3, 32, 32)
+        assert not torch.allclose(model(moving), before, atol=1e-4)
+    plain = VcmConfig(frames=3, image_size=32, dim=32, depth=1, heads=2, motion=False)
+    assert count_flops(cfg) > count_flops(plain)

@@ -1,0 +1,58 @@
+"""``mlmd bench vcm`` end to end on toy videos with tiny weights (the real run is long)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+from mlmd_plugins.vcm import training_items
+from mlmd_plugins.vcm.bench import run_bench, setup_bench
+from mlmd_plugins.vcm.model import VcmConfig
+from mlmd_plugins.vcm.toy import write_toy_dataset
+from mlmd_plugins.vcm.train import TrainSettings, train
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    root = write_toy_dataset(tmp_path_factory.mktemp("train"), 4, size=48)
+    tr, val = training_items(root, None, 0.25, 0)
+    out = tmp_path_factory.mktemp("run")
+    settings = TrainSettings(model=VcmConfig(frames=4, image_size=32, dim=32, depth=1, heads=2), epochs=1)
+    train(tr, val, settings, out, progress=False, log=lambda s: None)
+    return out / "vcm.pt"
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    setup_bench(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_bench_reports_accuracy_by_lighting_size_and_latency(weights, tmp_path, capsys):
+    test = write_toy_dataset(tmp_path / "test", 2, seed=7, size=48)
+    report_path = tmp_path / "bench.json"
+    args = _args("--test", str(test), "--weights-s", str(weights), "--weights-n", str(weights))
+    args.runs, args.json, args.quiet = 3, report_path, True
+    assert run_bench(args) == 0
+    report = json.loads(report_path.read_text())
+    for regime in ("S", "N"):
+        t = report["regimes"][regime]["test"]
+        assert t["videos"] == 10 and t["videos_bright"] == 5 and t["videos_dim"] == 5
+        assert 0.0 <= t["accuracy_bright"] <= 1.0 and 0.0 <= t["accuracy_dim"] <= 1.0
+        assert set(t["recall"]) == set(t["recall_dim"])
+    assert report["model"]["parameters"] > 0 and report["model"]["flops"] > 0
+    assert report["paper"]["parameters"] == pytest.approx(121.4e6)
+    lat = report["latency"]
+    assert lat["runs"] == 3 and 0 < lat["decode_median_ms"] <= lat["median_ms"] * 2
+    assert "cores" in report["machine"]
+    out = capsys.readouterr().out
+    assert "MLM(S)" in out and "GFLOPs" in out
+
+
+def test_bench_refuses_to_train_on_its_test_set(tmp_path, capsys):
+    data = write_toy_dataset(tmp_path / "d", 1, size=32)
+    args = _args("--test", str(data), "--train", str(data))
+    args.quiet = True
+    assert run_bench(args) == 2
+    assert "same dataset" in capsys.readouterr().err
