@@ -133,6 +133,12 @@ def _touches_border(stats_row: np.ndarray, w: int, h: int) -> bool:
     return x <= 0 or y <= 0 or x + bw >= w or y + bh >= h
 
 
+def _piece_touches_border(mask: np.ndarray, offset: tuple[int, int], w: int, h: int) -> bool:
+    ys, xs = np.nonzero(mask)
+    xs, ys = xs + offset[0], ys + offset[1]
+    return bool(xs.min() <= 0 or ys.min() <= 0 or xs.max() >= w - 1 or ys.max() >= h - 1)
+
+
 def fill_holes(mask: np.ndarray) -> np.ndarray:
     """The mask with every enclosed hole filled (uint8 0/255)."""
     padded = np.pad(mask, 1)
@@ -170,8 +176,8 @@ def segment_colour(
     for label in range(1, n):
         if stats[label, cv2.CC_STAT_AREA] < 0.5 * container_area_px:
             continue
-        if _touches_border(stats[label], w, h):
-            continue
+        # an arm reaching over a container joins it to the border; the container's own
+        # colour leaves the arm out, and what still touches the border is no container
         blob = _container(
             image, table.level, chroma, labels == label, stats[label], settings, container_area_px
         )
@@ -179,6 +185,8 @@ def segment_colour(
             continue
         x0, y0 = blob.offset
         mh, mw = blob.mask.shape
+        if _piece_touches_border(blob.mask, blob.offset, w, h):
+            continue
         filled = blob.mask > 0
         inside[y0 : y0 + mh, x0 : x0 + mw] |= filled
         foreign[y0 : y0 + mh, x0 : x0 + mw] |= filled & ~blob.own
@@ -191,15 +199,19 @@ def segment_colour(
     containers = list(blobs)
     for label in range(1, n):
         area = stats[label, cv2.CC_STAT_AREA]
-        if area < 0.3 * lo or area > 6 * hi or _touches_border(stats[label], w, h):
+        if area < 0.3 * lo:
             continue
         x, y, bw, bh = (int(v) for v in stats[label, :4])
         mask = (labels[y : y + bh, x : x + bw] == label).astype(np.uint8) * 255
         pieces = [(mask, (x, y))]
-        if area > 1.25 * hi:  # touching objects: cut them apart at colour edges
+        if area > 1.25 * hi or _touches_border(stats[label], w, h):
+            # touching objects, or an object under the demonstrator's hand: cut them
+            # apart at colour edges; pieces on the border are the arm
             pieces = split_at_edges(mask, (x, y), image, 0.3 * lo)
         for piece, offset in pieces:
             if cv2.countNonZero(piece) > 2.2 * hi:  # larger than any object: an arm, a sleeve
+                continue
+            if _piece_touches_border(piece, offset, w, h):
                 continue
             blobs.append(Blob(piece, offset, False, _container_under(piece, offset, containers)))
     return blobs, table
