@@ -43,7 +43,8 @@ stages:
   demo_source: {use: synthetic}
   scene_source: {use: synthetic}
   classifier: {use: vcm}
-  detector: {use: learned}
+  # The classical detector: the learned one is not yet trained to its targets (issue 5).
+  detector: {use: opencv}
   predictor: {use: grounded}
   planner: {use: drake}
   backend: {use: drake_sim}

@@ -314,6 +314,10 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, "func", None):
             build_parser(plugin_commands).print_help()
             return 2
+        if args.command != "serve":  # the daemon logs every stage; other commands print their own
+            from mlmd.logs import configure_logging
+
+            configure_logging("warning")
         return int(args.func(args) or 0)
     except (ConfigError, ControlError, DaemonError, PluginError, StageError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -424,17 +424,22 @@ STAGES: Mapping[State, Callable[[JobRunner, JobRequest], StepResult]] = {
 }
 
 
-def build_components(cell: CellConfig, plugins: Plugins, data_dir: Any, missing_ok: bool = False) -> dict:
+def build_components(
+    cell: CellConfig, plugins: Plugins, data_dir: Any, missing_ok: bool = False, skip: tuple[str, ...] = ()
+) -> dict:
     """Build and configure the component of every stage the cell selects.
 
     With ``missing_ok`` (``mlmd demo``), a stage whose component is not registered is left
-    out instead of failing, so the stages that exist can still run.
+    out instead of failing, so the stages that exist can still run. Kinds in ``skip`` are
+    not built (a benchmark that gives each job its task needs no classifier).
     """
     from mlmd.config import ConfigError
 
     built = {}
     for kinds in STAGE_KINDS.values():
         for kind in kinds:
+            if kind in skip:
+                continue
             try:
                 built[kind] = plugins.build(cell, kind, data_dir)
             except ConfigError:

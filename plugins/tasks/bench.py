@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import statistics
 import sys
 import tempfile
@@ -26,7 +27,9 @@ import yaml
 from mlmd.config import load_cell_config, shipped_config
 from mlmd.jobfiles import JOB_YAML, JobStore
 from mlmd.journal import Journal
+from mlmd.machine import State
 from mlmd.plugins import Plugins
+from mlmd.prompting import check_prompt
 from mlmd.runner import JobRunner, build_components
 
 TASK_NUMBERS = (1, 2, 3, 4, 5, 6)
@@ -40,6 +43,11 @@ def setup(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tasks", default="1,2,3,4,5,6", help="comma-separated task numbers")
     parser.add_argument("--cache", type=Path, help="keep rendered job folders here and reuse them")
     parser.add_argument("--json", type=Path, help="write the results as JSON")
+    parser.add_argument(
+        "--given-task",
+        action="store_true",
+        help="give each job its task instead of classifying its demo (no classifier needed)",
+    )
 
 
 def expected_classes(truth: dict[str, Any]) -> list[str] | None:
@@ -62,14 +70,15 @@ def run(args: argparse.Namespace) -> int:
     cell = load_cell_config(args.config or shipped_config())
     plugins = Plugins.for_cell(cell)
     state = Path(tempfile.mkdtemp(prefix="mlmd-bench-prompt-"))
-    components = build_components(cell, plugins, state / "data")
+    skip = ("classifier",) if args.given_task else ()
+    components = build_components(cell, plugins, state / "data", skip=skip)
     runner = JobRunner(cell, plugins, Journal(state / "journal.db"), JobStore(state / "jobs"), components)
     tasks = [int(t) for t in args.tasks.split(",")]
     rows = []
     for lighting in ("bright", "dim"):
         for task in tasks:
             for seed in range(args.seed, args.seed + args.jobs):
-                rows.append(_one_job(runner, task, seed, lighting, args.cache))
+                rows.append(_one_job(runner, task, seed, lighting, args.cache, args.given_task))
                 print(f"\r{len(rows)}/{2 * len(tasks) * args.jobs} jobs", end="", file=sys.stderr)
     print(file=sys.stderr)
     report = _summarise(rows, cell, args)
@@ -80,16 +89,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _one_job(
-    runner: Any,
-    task: int,
-    seed: int,
-    lighting: str,
-    cache: Path | None,
-    job_yaml: str,
-    State: Any,
-    check_prompt: Any,
+    runner: JobRunner, task: int, seed: int, lighting: str, cache: Path | None, given: bool
 ) -> dict[str, Any]:
-    import shutil
+    """Run one synthetic job up to its prompt and judge the prompt."""
 
     job_id = f"t{task}-{lighting}-{seed}"
     folder = runner.store.input_folder(job_id)
@@ -102,7 +104,7 @@ def _one_job(
     else:
         folder.mkdir(parents=True)
         (folder / JOB_YAML).write_text(yaml.safe_dump(request))
-    runner.journal.create_job(job_id, "bench", request)
+    runner.journal.create_job(job_id, "bench", {**request, "task": task} if given else request)
     started = time.perf_counter()
     runner.run_through(job_id, State.PROMPT)
     elapsed = time.perf_counter() - started
