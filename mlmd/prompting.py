@@ -174,7 +174,7 @@ def render_prompt(prompt: Prompt) -> np.ndarray:
                 if j < len(words) - 1:
                     items.append(("space", None))
         elif s.image is not None:
-            label = s.object.class_name if s.object is not None else f"scene ({len(s.objects)} objects)"
+            label = s.object.class_name if s.object is not None else f"scene: {len(s.objects)} obj."
             items.append(("image", (s.image, label)))
     lines: list[list[tuple[str, Any, int]]] = [[]]
     x = _PAD
