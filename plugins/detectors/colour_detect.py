@@ -10,9 +10,11 @@ dragged objects and 0 for base objects (paper 3.2).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from mlmd.config import CellConfig
@@ -26,6 +28,9 @@ from .planar import bright_top, measure_flat, swept_top
 from .shape_features import Template, classify, describe
 
 _FIRST_GUESS_HEIGHT = 0.02  # m: a dragged object's top before its class is known
+#: A container's measured size over its class's: partly covered by fingers, it is a little
+#: smaller; instances vary by about 5 %.
+_CONTAINER_SIZE = (0.85, 1.2)
 
 
 @dataclass(frozen=True)
@@ -76,7 +81,11 @@ def detect_without_depth(capture: SceneCapture, job: ColourDetection) -> tuple[D
     found: list[DetectedObject | None] = []
     for blob in blobs:
         if blob.container:
-            found.append(_one(blob, capture, image, table_z, table.grey, container_templates, job))
+            obj = _one(blob, capture, image, table_z, table.grey, container_templates, job)
+            if obj is None:
+                # fingers resting on a container's edge cut bays into it: its convex hull
+                obj = _one(convex(blob), capture, image, table_z, table.grey, container_templates, job)
+            found.append(obj)
     for blob in blobs:
         if blob.container:
             continue
@@ -85,6 +94,15 @@ def detect_without_depth(capture: SceneCapture, job: ColourDetection) -> tuple[D
             floor += shape_of(found[blob.inside].class_name).floor
         found.append(_one(blob, capture, image, floor, table.grey, dragged_templates, job))
     return tuple(o for o in found if o is not None)
+
+
+def convex(blob: Blob) -> Blob:
+    """The blob with its mask's convex hull for its mask."""
+    points = cv2.findNonZero(blob.mask)
+    hull = np.zeros_like(blob.mask)
+    if points is not None:
+        cv2.fillConvexPoly(hull, cv2.convexHull(points), 255)
+    return dataclasses.replace(blob, mask=hull)
 
 
 def _one(
@@ -120,12 +138,21 @@ def _one(
     assert match is not None and m is not None
     if match.score < job.min_score or match.distances[match.class_name] > job.max_distance:
         return None
+    if blob.container and not _container_sized(features, match.class_name, templates):
+        return None
     category = category_of(job.cell.classes, match.class_name)
     if (category == Category.BASE) != blob.container:  # a container blob holds a container
         return None
     return geometry.detected_object(
         m, match.class_name, category, match.score, capture, z0, job.geometry, box
     )  # type: ignore[arg-type]
+
+
+def _container_sized(features: np.ndarray, class_name: str, templates: Sequence[Template]) -> bool:
+    """Whether a container blob is about its class's size: containers vary little in size,
+    and a large blob of another make (a lid, a sheet of paper) must not pass for one."""
+    mean = next(t.mean[0] for t in templates if t.class_name == class_name)
+    return _CONTAINER_SIZE[0] <= float(features[0]) / mean <= _CONTAINER_SIZE[1]
 
 
 def _top_face(blob: Blob, capture: SceneCapture, image: np.ndarray, z0: float, height: float) -> np.ndarray:

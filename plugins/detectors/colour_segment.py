@@ -38,6 +38,7 @@ class ColourSettings:
     own_chroma: float = 0.3  # a container's own pixels: this close to its colour...
     own_ratio: tuple[float, float] = (0.35, 1.3)  # ...and this bright relative to it
     blur_sigma: float = 1.0  # pixels: noise suppression before any threshold
+    container_sigma: float = 2.5  # pixels: the coarser view containers are found on
 
 
 @dataclass(frozen=True)
@@ -166,7 +167,12 @@ def segment_colour(
     table = table_model(image)
     ratio, chroma = relative_to(image, table.direction, table.level)
     col = (chroma > settings.chroma_min) | (ratio > settings.light_ratio)
-    fg = col | (ratio < settings.dark_ratio)
+    # containers are large: they are found on a coarser view, where a dark container on a
+    # dark table in dim light is not broken up by sensor and compression noise
+    sigma = settings.container_sigma
+    ratio_s = cv2.GaussianBlur(ratio, (0, 0), sigma)
+    chroma_s = cv2.GaussianBlur(chroma, (0, 0), sigma)
+    fg = (chroma_s > settings.chroma_min) | (ratio_s > settings.light_ratio) | (ratio_s < settings.dark_ratio)
     k9 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
     big = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, k9)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(big, connectivity=8)
@@ -176,21 +182,20 @@ def segment_colour(
     for label in range(1, n):
         if stats[label, cv2.CC_STAT_AREA] < 0.5 * container_area_px:
             continue
-        # an arm reaching over a container joins it to the border; the container's own
-        # colour leaves the arm out, and what still touches the border is no container
-        blob = _container(
+        # an arm reaching over a container joins it to the border, a hand between two
+        # containers joins them; each container's own colour leaves the rest out, and
+        # what still touches the border is no container
+        for blob in _containers(
             image, table.level, chroma, labels == label, stats[label], settings, container_area_px
-        )
-        if blob is None:
-            continue
-        x0, y0 = blob.offset
-        mh, mw = blob.mask.shape
-        if _piece_touches_border(blob.mask, blob.offset, w, h):
-            continue
-        filled = blob.mask > 0
-        inside[y0 : y0 + mh, x0 : x0 + mw] |= filled
-        foreign[y0 : y0 + mh, x0 : x0 + mw] |= filled & ~blob.own
-        blobs.append(Blob(blob.mask, blob.offset, True))
+        ):
+            x0, y0 = blob.offset
+            mh, mw = blob.mask.shape
+            filled = blob.mask > 0
+            if _piece_touches_border(blob.mask, blob.offset, w, h):
+                continue
+            inside[y0 : y0 + mh, x0 : x0 + mw] |= filled
+            foreign[y0 : y0 + mh, x0 : x0 + mw] |= filled & ~blob.own
+            blobs.append(Blob(blob.mask, blob.offset, True))
     # dragged objects: off the table's colour outside containers, off the container's inside
     small = np.where(inside, foreign, col).astype(np.uint8)
     small = cv2.morphologyEx(small, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
@@ -263,7 +268,27 @@ class _ContainerBlob:
     offset: tuple[int, int]
 
 
-def _container(
+def _colours(crop: np.ndarray, comp: np.ndarray, min_count: float) -> list[np.ndarray]:
+    """The main colours of a component, most common first: its median, and when it mixes
+    surfaces (a container and a hand, two containers), the centres of up to three colour
+    clusters holding at least ``min_count`` pixels."""
+    pixels = crop[comp]
+    colours = [np.median(pixels, axis=0)]
+    step = max(1, len(pixels) // 3000)  # a sample is enough to find the colours
+    sample = np.ascontiguousarray(pixels[::step], dtype=np.float32)
+    if len(sample) < 30:
+        return colours
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 10, 1.0)
+    cv2.setRNGSeed(0)  # the same frame gives the same clusters
+    _, labels, centres = cv2.kmeans(sample, 3, None, criteria, 2, cv2.KMEANS_PP_CENTERS)
+    counts = np.bincount(labels.ravel(), minlength=3) * step
+    for i in np.argsort(-counts):
+        if counts[i] >= min_count:
+            colours.append(centres[i].astype(np.float64))
+    return colours
+
+
+def _containers(
     image: np.ndarray,
     table_level: np.ndarray,
     table_chroma: np.ndarray,
@@ -271,8 +296,9 @@ def _container(
     stats_row: np.ndarray,
     settings: ColourSettings,
     area_px: float,
-) -> _ContainerBlob | None:
-    """A container from a large foreground component: its own-coloured pixels, filled."""
+) -> list[_ContainerBlob]:
+    """Containers from a large foreground component: for each of its main colours, the
+    pieces of that colour as large as a container, filled."""
     x, y, bw, bh = (int(v) for v in stats_row[:4])
     pad = 2
     h, w = component.shape
@@ -280,7 +306,39 @@ def _container(
     x1, y1 = min(x + bw + pad, w), min(y + bh + pad, h)
     comp = component[y0:y1, x0:x1]
     crop = image[y0:y1, x0:x1]
-    colour = np.median(crop[comp], axis=0)
+    level = table_level[y0:y1, x0:x1]
+    off_table = table_chroma[y0:y1, x0:x1]
+    found: list[_ContainerBlob] = []
+    taken = np.zeros(comp.shape, bool)
+    for colour in _colours(crop, comp, 0.3 * area_px):
+        own = _own(crop, comp, colour, level, settings)
+        if not own.any():
+            continue
+        # a container whose colour is off the table's (a black one on a green mat) does not
+        # own the table-coloured shadow it casts
+        typical = float(np.median(off_table[own]))
+        if typical > 0.1:
+            own &= off_table > 0.5 * typical
+        own_u8 = cv2.morphologyEx(own.astype(np.uint8) * 255, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(own_u8, connectivity=8)
+        for i in range(1, n):
+            if stats[i, cv2.CC_STAT_AREA] < 0.3 * area_px:
+                continue
+            piece = labels == i
+            if taken[piece].mean() > 0.5:
+                continue  # the same surface again, from another of the component's colours
+            filled = fill_holes(piece.astype(np.uint8) * 255)
+            if cv2.countNonZero(filled) < 0.5 * area_px:
+                continue
+            taken |= piece
+            found.append(_ContainerBlob(filled, own & (filled > 0), (x0, y0)))
+    return found
+
+
+def _own(
+    crop: np.ndarray, comp: np.ndarray, colour: np.ndarray, level: np.ndarray, settings: ColourSettings
+) -> np.ndarray:
+    """The pixels of ``comp`` of a container's ``colour``."""
     norm = max(float(np.linalg.norm(colour)), 1e-6)
     direction = colour / norm
     along = crop @ direction
@@ -288,27 +346,11 @@ def _container(
     # hue is judged relative to the pixel's own brightness, brightness relative to the
     # container's, but neither finer than the table's brightness: a black container's
     # colour is mostly noise, which must not make its pixels foreign
-    level = table_level[y0:y1, x0:x1]
     lo, hi = settings.own_ratio
     close = ((along > lo * norm) & (along < hi * norm)) | (
         np.abs(along - norm) < 0.35 * np.maximum(level, norm)
     )
-    own = comp & (off < settings.own_chroma * np.maximum(along, level)) & close
-    # a container whose colour is off the table's (a black one on a green mat) does not
-    # own the table-coloured shadow it casts
-    off_table = table_chroma[y0:y1, x0:x1]
-    typical = float(np.median(off_table[comp]))
-    if typical > 0.1:
-        own &= off_table > 0.5 * typical
-    own_u8 = cv2.morphologyEx(own.astype(np.uint8) * 255, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(own_u8, connectivity=8)
-    if n < 2:
-        return None
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    filled = fill_holes((labels == best).astype(np.uint8) * 255)
-    if cv2.countNonZero(filled) < 0.5 * area_px:
-        return None
-    return _ContainerBlob(filled, own & (filled > 0), (x0, y0))
+    return comp & (off < settings.own_chroma * np.maximum(along, level)) & close
 
 
 def _container_under(mask: np.ndarray, offset: tuple[int, int], containers: list[Blob]) -> int | None:
