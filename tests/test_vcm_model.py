@@ -108,3 +108,13 @@ def test_motion_channels_are_frame_differences_built_inside_the_model():
         assert not torch.allclose(model(moving), before, atol=1e-4)
     plain = VcmConfig(frames=3, image_size=32, dim=32, depth=1, heads=2, motion=False)
     assert count_flops(cfg) > count_flops(plain)
+
+
+def test_conv_stem_gives_the_same_token_grid_and_is_counted():
+    cfg = VcmConfig(frames=2, image_size=64, dim=64, depth=1, heads=2, stem="conv")
+    model = TimeSformer(cfg).eval()
+    assert model.patch_embed(torch.zeros(2, cfg.in_channels, 64, 64)).shape == (2, 64, 4, 4)
+    counter = FlopCounterMode(display=False)
+    with counter, torch.inference_mode():
+        model(torch.randn(1, cfg.frames, 3, 64, 64))
+    assert counter.get_total_flops() <= count_flops(cfg) <= 1.15 * counter.get_total_flops()

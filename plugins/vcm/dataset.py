@@ -169,16 +169,16 @@ def cached_clip(path: Path, frames: int, size: int, cache_dir: Path) -> np.ndarr
 class Augment:
     """Ranges of the training augmentations (all drawn per clip)."""
 
-    temporal_crop: float = 0.1  # up to this fraction cut at each end
-    speed: tuple[float, float] = (0.75, 1.33)  # time warp exponent: slower/faster starts
-    crop_scale: tuple[float, float] = (0.8, 1.0)  # side of the random crop, of the frame
+    temporal_crop: float = 0.05  # up to this fraction cut at each end
+    speed: tuple[float, float] = (0.85, 1.18)  # time warp exponent: slower/faster starts
+    crop_scale: tuple[float, float] = (0.9, 1.0)  # side of the random crop, of the frame
     flip: bool = True
     exposure: tuple[float, float] = (0.35, 1.2)  # overall level: a dim room
     contrast: tuple[float, float] = (0.6, 1.25)
     brightness: tuple[float, float] = (-0.08, 0.08)
     gamma: tuple[float, float] = (0.7, 1.5)
     gain: tuple[float, float] = (0.85, 1.15)  # per channel: white balance
-    noise: tuple[float, float] = (0.0, 0.03)  # Gaussian sensor noise, of full scale
+    noise: tuple[float, float] = (0.0, 0.02)  # Gaussian sensor noise, of full scale
 
 
 def eval_indices(cached: int, frames: int) -> np.ndarray:

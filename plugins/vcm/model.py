@@ -13,6 +13,8 @@ interpolated when a clip has a different frame count or size than the model was 
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import asdict, dataclass
 
 import torch
@@ -37,6 +39,10 @@ class VcmConfig:
     #: also feed each frame's difference to the previous sampled frame (3 more input
     #: channels): the hand and the moved objects stand out from the static table
     motion: bool = True
+    #: how a 16x16 patch becomes a token: ``linear`` (ViT's single projection, as in
+    #: TimeSformer) or ``conv`` (a stride-2 3x3 convolution stack to the same grid, after
+    #: Xiao et al. 2021, "Early convolutions help transformers see better")
+    stem: str = "linear"
 
     @property
     def in_channels(self) -> int:
@@ -132,6 +138,34 @@ class DividedBlock(nn.Module):
         return cls, x
 
 
+def conv_stem_widths(cfg: VcmConfig) -> list[int]:
+    """Channel widths of the convolutional stem: input, then one per stride-2 stage."""
+    stages = int(math.log2(cfg.patch))
+    widths = [cfg.in_channels] + [max(16, cfg.dim // 2 ** (stages - 1 - i)) for i in range(stages - 1)]
+    return widths
+
+
+def make_stem(cfg: VcmConfig) -> nn.Module:
+    """The patch embedding: frames (N, C, H, W) -> (N, dim, H / patch, W / patch)."""
+    if cfg.stem == "linear":
+        return nn.Conv2d(cfg.in_channels, cfg.dim, kernel_size=cfg.patch, stride=cfg.patch)
+    if cfg.stem != "conv":
+        raise ValueError(f"stem must be 'linear' or 'conv', got {cfg.stem!r}")
+    if cfg.patch & (cfg.patch - 1) or cfg.patch < 4:
+        raise ValueError(f"a conv stem needs a power-of-two patch of at least 4, got {cfg.patch}")
+    widths = conv_stem_widths(cfg)
+    layers: list[nn.Module] = []
+    for a, b in itertools.pairwise(widths):
+        layers += [
+            nn.Conv2d(a, b, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(b),
+            nn.ReLU(inplace=True),
+        ]
+    # the last stride-2 step projects straight to the token width, as a patchify would
+    layers.append(nn.Conv2d(widths[-1], cfg.dim, 3, stride=2, padding=1))
+    return nn.Sequential(*layers)
+
+
 class TimeSformer(nn.Module):
     """Video (B, T, 3, H, W) float -> class logits (B, num_classes).
 
@@ -143,7 +177,7 @@ class TimeSformer(nn.Module):
         if cfg.image_size % cfg.patch:
             raise ValueError(f"image_size {cfg.image_size} is not a multiple of patch {cfg.patch}")
         self.cfg = cfg
-        self.patch_embed = nn.Conv2d(cfg.in_channels, cfg.dim, kernel_size=cfg.patch, stride=cfg.patch)
+        self.patch_embed = make_stem(cfg)
         self.cls_token = nn.Parameter(torch.zeros(1, 1, cfg.dim))
         # index 0 is the CLS token's position, the rest the patch grid in row order
         self.pos_embed = nn.Parameter(torch.zeros(1, cfg.grid * cfg.grid + 1, cfg.dim))
@@ -225,7 +259,14 @@ def count_flops(cfg: VcmConfig, frames: int | None = None, image_size: int | Non
     g = side // cfg.patch
     n, d, h = g * g, cfg.dim, int(cfg.dim * cfg.mlp_ratio)
     tokens = t * n
-    flops = 2 * tokens * (cfg.in_channels * cfg.patch * cfg.patch) * d + tokens * d  # patch conv + bias
+    if cfg.stem == "conv":
+        flops = 0
+        widths = [*conv_stem_widths(cfg), d]
+        for i, (a, b) in enumerate(itertools.pairwise(widths)):
+            out_side = side // 2 ** (i + 1)
+            flops += t * out_side * out_side * b * (2 * a * 9 + 4)  # conv, then BN and ReLU
+    else:
+        flops = 2 * tokens * (cfg.in_channels * cfg.patch * cfg.patch) * d + tokens * d  # patch conv + bias
     if cfg.motion:
         flops += t * 3 * side * side  # the frame differences
     flops += 2 * tokens * d  # space and time embedding adds
