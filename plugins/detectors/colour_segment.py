@@ -39,6 +39,7 @@ class ColourSettings:
     own_ratio: tuple[float, float] = (0.35, 1.3)  # ...and this bright relative to it
     blur_sigma: float = 1.0  # pixels: noise suppression before any threshold
     container_sigma: float = 2.5  # pixels: the coarser view containers are found on
+    floor_dark: float = 0.86  # in a light container: darker than this times its floor, an object
 
 
 @dataclass(frozen=True)
@@ -195,6 +196,9 @@ def segment_colour(
                 continue
             inside[y0 : y0 + mh, x0 : x0 + mw] |= filled
             foreign[y0 : y0 + mh, x0 : x0 + mw] |= filled & ~blob.own
+            foreign[y0 : y0 + mh, x0 : x0 + mw] |= _darker_than_floor(
+                ratio[y0 : y0 + mh, x0 : x0 + mw], blob, settings
+            )
             blobs.append(Blob(blob.mask, blob.offset, True))
     # dragged objects: off the table's colour outside containers, off the container's inside
     small = np.where(inside, foreign, col).astype(np.uint8)
@@ -266,6 +270,21 @@ class _ContainerBlob:
     mask: np.ndarray
     own: np.ndarray
     offset: tuple[int, int]
+
+
+def _darker_than_floor(ratio: np.ndarray, blob: _ContainerBlob, settings: ColourSettings) -> np.ndarray:
+    """Inside a light container, what is clearly darker than its floor: a grey object on a
+    white floor shares the floor's colour, not its brightness. (Dark containers are left
+    alone: on their floor, noise is as large as such a step.)"""
+    filled = blob.mask > 0
+    inner = cv2.erode(blob.mask, np.ones((7, 7), np.uint8)) > 0  # not the rim and its edge
+    floor = inner & blob.own
+    if not floor.any():
+        return np.zeros_like(filled)
+    level = float(np.median(ratio[floor]))
+    if level < settings.light_ratio:
+        return np.zeros_like(filled)
+    return inner & (ratio < settings.floor_dark * level)
 
 
 def _colours(crop: np.ndarray, comp: np.ndarray, min_count: float) -> list[np.ndarray]:
