@@ -284,7 +284,9 @@ def _darker_than_floor(ratio: np.ndarray, blob: _ContainerBlob, settings: Colour
     level = float(np.median(ratio[floor]))
     if level < settings.light_ratio:
         return np.zeros_like(filled)
-    return inner & (ratio < settings.floor_dark * level)
+    dark = (inner & (ratio < settings.floor_dark * level)).astype(np.uint8)
+    # the shaded strips along the walls are thin: an object is not
+    return cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8)) > 0
 
 
 def _colours(crop: np.ndarray, comp: np.ndarray, min_count: float) -> list[np.ndarray]:
