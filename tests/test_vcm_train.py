@@ -144,6 +144,12 @@ def test_training_run_writes_its_files_and_resumes_after_a_kill(toy, tmp_path):
     assert png is not None and png.shape[0] > 300
     data = torch.load(out / "vcm.pt", weights_only=True)
     assert data["config"]["frames"] == TINY.frames and data["classes"][0] == "simple_manipulation"
+    # a run stopped early can be finished where it is: no more epochs, exported
+    early = tmp_path / "early"
+    train(tr, val, settings, early, progress=False, max_steps=3, log=lambda s: None)
+    done = train(tr, val, settings, early, progress=False, finish=True, log=lambda s: None)
+    assert done["epochs_run"] == 1 and done["stopped_by"].startswith("finished_early")
+    assert (early / "vcm.pt").is_file()
     # a different run in the same folder is refused rather than silently mixed
     with pytest.raises(ValueError, match="other settings"):
         train(tr, val, TrainSettings(model=TINY, epochs=4), out, progress=False, log=lambda s: None)

@@ -59,6 +59,11 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--cache", type=Path, default=None, help="clip cache folder (default: <out>/cache)")
     parser.add_argument("--restart", action="store_true", help="ignore an existing last.pt in --out")
+    parser.add_argument(
+        "--finish",
+        action="store_true",
+        help="end a stopped run now: calibrate and export its best checkpoint",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -106,7 +111,7 @@ def run_train(args: argparse.Namespace) -> int:
         tr, val = training_items(
             args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
         )
-        command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:])
+        command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:] if a != "--finish")
         metrics = train(
             tr,
             val,
@@ -116,6 +121,7 @@ def run_train(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             command=command,
             cache_dir=args.cache,
+            finish=args.finish,
         )
     except (StageError, ValueError) as exc:
         print(f"mlmd train vcm: {exc}", file=sys.stderr)

@@ -162,11 +162,13 @@ def train(
     max_steps: int | None = None,
     log: Callable[[str], None] | None = None,
     cache_dir: Path | None = None,
+    finish: bool = False,
 ) -> dict:
     """Train, early-stop, calibrate and export; returns the metrics (also in metrics.json).
 
     With ``resume`` and an ``out/last.pt`` of the same settings and data, the run goes on
-    from that checkpoint. ``max_steps`` stops early (tests).
+    from that checkpoint. ``finish`` ends a stopped run where it is instead: no more
+    epochs, its best checkpoint calibrated and exported. ``max_steps`` stops early (tests).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -217,6 +219,11 @@ def train(
         rng.bit_generator.state = ck["rng"]
         torch.set_rng_state(ck["torch_rng"])
         log(f"resumed {last} at epoch {state['epoch']}")
+        if finish and not state["stopped"]:
+            state["stopped"] = f"finished_early_at_epoch_{state['epoch']}"
+    elif finish:
+        raise ValueError(f"{last}: no checkpoint to finish")
+    state.setdefault("command", command)
 
     def save_last() -> None:
         tmp = last.with_suffix(".tmp")
@@ -280,7 +287,7 @@ def train(
 
     model.load_state_dict(torch.load(out / "best.pt", map_location="cpu", weights_only=True))
     metrics = {
-        "command": command,
+        "command": state["command"],
         "settings": settings.to_dict(),
         "data": _data_summary(train_items, val_items),
         "parameters": count_parameters(model),
