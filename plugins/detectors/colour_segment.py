@@ -197,7 +197,7 @@ def segment_colour(
             inside[y0 : y0 + mh, x0 : x0 + mw] |= filled
             foreign[y0 : y0 + mh, x0 : x0 + mw] |= filled & ~blob.own
             foreign[y0 : y0 + mh, x0 : x0 + mw] |= _darker_than_floor(
-                ratio[y0 : y0 + mh, x0 : x0 + mw], blob, settings
+                image[y0 : y0 + mh, x0 : x0 + mw], ratio[y0 : y0 + mh, x0 : x0 + mw], blob, settings
             )
             blobs.append(Blob(blob.mask, blob.offset, True))
     # dragged objects: off the table's colour outside containers, off the container's inside
@@ -272,7 +272,9 @@ class _ContainerBlob:
     offset: tuple[int, int]
 
 
-def _darker_than_floor(ratio: np.ndarray, blob: _ContainerBlob, settings: ColourSettings) -> np.ndarray:
+def _darker_than_floor(
+    crop: np.ndarray, ratio: np.ndarray, blob: _ContainerBlob, settings: ColourSettings
+) -> np.ndarray:
     """Inside a light container, what is clearly darker than its floor: a grey object on a
     white floor shares the floor's colour, not its brightness. (Dark containers are left
     alone: on their floor, noise is as large as such a step.)"""
@@ -286,7 +288,24 @@ def _darker_than_floor(ratio: np.ndarray, blob: _ContainerBlob, settings: Colour
         return np.zeros_like(filled)
     dark = (inner & (ratio < settings.floor_dark * level)).astype(np.uint8)
     # the shaded strips along the walls are thin: an object is not
-    return cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8)) > 0
+    dark = cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    # nor is what runs into the walls (their shaded faces) or into an object found by its
+    # colour (that object's shaded sides)
+    floor_colour = np.median(crop[floor], axis=0)
+    direction = floor_colour / max(float(np.linalg.norm(floor_colour)), 1e-6)
+    along = crop @ direction
+    off = np.sqrt((np.einsum("...c,...c->...", crop, crop) - along * along).clip(0))
+    hue = filled & (off > settings.own_chroma * np.maximum(along, 1.0))
+    coloured = cv2.dilate(hue.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    edge = inner & ~(cv2.erode(inner.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+    n, labels = cv2.connectedComponents(dark, connectivity=8)
+    if n < 2:
+        return np.zeros_like(filled)
+    bad = np.unique(labels[(coloured | edge) & (dark > 0)])
+    keep = np.ones(n, bool)
+    keep[0] = False
+    keep[bad] = False
+    return keep[labels]
 
 
 def _colours(crop: np.ndarray, comp: np.ndarray, min_count: float) -> list[np.ndarray]:
