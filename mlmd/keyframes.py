@@ -32,9 +32,11 @@ NOISE_FACTOR = 3.0
 #: ...and never below this, so that a noiseless synthetic video is not all "moving".
 MIN_THRESHOLD = 0.6
 #: A still moment is a new arrangement when this fraction of its pixels differs from the last
-#: key frame by more than CHANGE_LEVEL grey levels (a local measure: small objects count).
+#: key frame by more than CHANGE_CONTRAST of the frame's own grey range (a local measure, so
+#: small objects count; relative, so that it holds in dim light as in bright).
 CHANGE_FRACTION = 0.002
-CHANGE_LEVEL = 25.0
+CHANGE_CONTRAST = 0.12
+MIN_CHANGE_LEVEL = 4.0
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,13 @@ def _small(rgb: np.ndarray) -> np.ndarray:
     small = cv2.resize(rgb[::stride, ::stride], (SMALL, SMALL), interpolation=cv2.INTER_AREA)
     grey = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
     return cv2.GaussianBlur(grey.astype(np.float32), (5, 5), 0)
+
+
+def changed(a: np.ndarray, b: np.ndarray) -> float:
+    """The fraction of pixels that differ between two shrunk frames, relative to their contrast."""
+    low, high = np.percentile(a, (1, 99))
+    level = max(MIN_CHANGE_LEVEL, CHANGE_CONTRAST * float(high - low))
+    return float(np.mean(np.abs(a - b) > level))
 
 
 def still_runs(motion: np.ndarray, threshold: float, min_len: int) -> list[tuple[int, int]]:
@@ -91,7 +100,7 @@ def find_key_frames(video: Path) -> list[StillMoment]:
         if start == 0 or stop == len(small):
             continue  # the opening and closing stills are START and END
         middle = (start + stop - 1) // 2
-        if float(np.mean(np.abs(small[middle] - last) > CHANGE_LEVEL)) >= CHANGE_FRACTION:
+        if changed(small[middle], last) >= CHANGE_FRACTION:
             moments.append(moment(middle, KeyFrameKind.PAUSE))
             last = small[middle]
     moments.append(moment(len(small) - 1, KeyFrameKind.END))
