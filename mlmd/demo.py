@@ -19,15 +19,29 @@ from mlmd.jobfiles import JOB_YAML, JobStore, new_job_id
 from mlmd.journal import Journal
 from mlmd.machine import HOLDING, TERMINAL, WORKING, State
 from mlmd.plugins import Plugins
-from mlmd.runner import STAGE_KINDS, JobRunner, build_components
+from mlmd.runner import STAGE_KINDS, JobRunner
 
 
-def _missing(state: State, components: dict, plugins: Plugins, cell: CellConfig) -> list[str]:
-    missing = [
-        f"no {kind} named {getattr(cell.stages, kind).use!r} is installed"
-        for kind in STAGE_KINDS[state]
-        if kind not in components
-    ]
+def _build(cell: CellConfig, plugins: Plugins, data_dir: Path) -> tuple[dict, dict[str, str]]:
+    """Every component the cell selects that can be built, and why each other one cannot."""
+    from mlmd.config import ConfigError
+    from mlmd.plugins import PluginError
+
+    built, unavailable = {}, {}
+    for kind in (k for kinds in STAGE_KINDS.values() for k in kinds):
+        name = getattr(cell.stages, kind).use
+        if name not in plugins.components(kind):
+            unavailable[kind] = f"no {kind} named {name!r} is installed"
+            continue
+        try:
+            built[kind] = plugins.build(cell, kind, data_dir)
+        except (ConfigError, PluginError) as exc:
+            unavailable[kind] = f"the {kind} {name!r} cannot start: {exc}"
+    return built, unavailable
+
+
+def _missing(state: State, unavailable: dict[str, str], plugins: Plugins) -> list[str]:
+    missing = [unavailable[kind] for kind in STAGE_KINDS[state] if kind in unavailable]
     if state == State.PROMPT and not plugins.task_templates():
         missing.append("no task templates are installed")
     return missing
@@ -40,7 +54,7 @@ def run_demo(
     plugins = Plugins.for_cell(cell)
     print(f"mlmd demo: cell {cell.name!r} ({cell.source}), task {task}, seed {seed}, {lighting}")
     print(f"record: {state_dir}")
-    components = build_components(cell, plugins, state_dir / "data", missing_ok=True)
+    components, unavailable = _build(cell, plugins, state_dir / "data")
     for component in components.values():
         getattr(component, "activate", lambda: None)()
     journal = Journal(state_dir / "journal.db")
@@ -55,23 +69,23 @@ def run_demo(
     journal.create_job(job_id, "demo", {**request, "name": "demo"})
     runner = JobRunner(cell, plugins, journal, store, components)
     try:
-        return _run(runner, job_id, components, plugins, cell)
+        return _run(runner, job_id, unavailable, plugins)
     finally:
         for component in components.values():
             getattr(component, "deactivate", lambda: None)()
         journal.close()
 
 
-def _run(runner: JobRunner, job_id: str, components: dict, plugins: Plugins, cell: CellConfig) -> int:
+def _run(runner: JobRunner, job_id: str, unavailable: dict[str, str], plugins: Plugins) -> int:
     state = runner.journal.get(job_id).state
     while state not in TERMINAL and state not in HOLDING:
-        missing = _missing(state, components, plugins, cell)
+        missing = _missing(state, unavailable, plugins)
         if missing:
-            print(f"{state:11} NOT IMPLEMENTED in this installation: {'; '.join(missing)}")
+            print(f"{state:11} NOT AVAILABLE in this installation: {'; '.join(missing)}")
             rest = WORKING[WORKING.index(state) + 1 :]
             if rest:
                 print(f"{'':11} not reached: {', '.join(rest)}")
-            print(f"result: the job stopped at {state}; install the plugins for the stages above")
+            print(f"result: the job stopped at {state}; that stage is not available in this installation")
             return 1
         started = time.perf_counter()
         state_before, state = state, runner.step(job_id)

@@ -82,6 +82,8 @@ class TextDemoSource(Component):
     def get_demo(self, job: JobRequest) -> Demo:
         _pause("AWAIT_DEMO")
         path = job.folder / "demo.txt"
+        if not path.exists() and "task" in job.options:  # a job asking for a demo of a task
+            path.write_text(f"task {job.options['task']}\n")
         if not path.exists():
             raise StageError(f"{path}: missing")
         video = job.folder / "demo.avi"
