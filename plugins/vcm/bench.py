@@ -156,6 +156,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from .classifier import VcmClassifier
     from .dataset import scan
     from .model import TimeSformer, count_flops, count_parameters
+    from .ship import sha256
     from .train import TrainSettings, train
 
     try:
@@ -194,6 +195,7 @@ def run_bench(args: argparse.Namespace) -> int:
             clf = VcmClassifier({"weights": str(weights), "threads": args.threads})
             clf.configure()
             entry["weights"] = str(weights)
+            entry["weights_sha256"] = sha256(weights)
             entry["temperature"] = clf.loaded.temperature
             entry["test"] = evaluate(clf, test_items, progress=not args.quiet)
             report["regimes"][r] = entry

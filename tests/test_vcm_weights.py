@@ -1,0 +1,54 @@
+"""The shipped weights of the embedded default: the manifest describes the file."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from mlmd_plugins.vcm.classifier import DEFAULT_WEIGHTS, load_weights
+from mlmd_plugins.vcm.model import TimeSformer, VcmConfig, count_flops, count_parameters
+from mlmd_plugins.vcm.ship import MAX_BYTES, sha256
+
+from mlmd.model import VIDEO_TYPES
+
+MANIFEST = DEFAULT_WEIGHTS.parent / "manifest.json"
+
+
+@pytest.fixture(scope="module")
+def manifest():
+    return json.loads(MANIFEST.read_text())
+
+
+def test_manifest_matches_the_shipped_file(manifest):
+    assert DEFAULT_WEIGHTS.stat().st_size == manifest["bytes"] <= MAX_BYTES
+    assert sha256(DEFAULT_WEIGHTS) == manifest["sha256"]
+
+
+def test_manifest_says_how_the_weights_were_made(manifest):
+    assert manifest["command"].startswith("mlmd train vcm ")
+    assert f"--seed {manifest['seed']}" in manifest["command"]
+    assert manifest["data"]["train"] > 0 and manifest["data"]["val"] > 0
+    assert 0.0 <= manifest["validation"]["accuracy"] <= 1.0
+    assert set(manifest["validation"]["recall"]) == set(VIDEO_TYPES)
+
+
+def test_shipped_weights_load_with_the_manifest_config_and_temperature(manifest):
+    loaded = load_weights(DEFAULT_WEIGHTS)
+    cfg = VcmConfig.from_dict(manifest["model"])
+    assert loaded.config == cfg
+    assert loaded.classes == VIDEO_TYPES
+    assert loaded.temperature == pytest.approx(manifest["temperature"])
+    assert count_parameters(TimeSformer(cfg)) == manifest["parameters"]
+    assert count_flops(cfg) == manifest["flops"]
+    with torch.inference_mode():
+        out = loaded.model(torch.zeros(1, cfg.frames, 3, cfg.image_size, cfg.image_size))
+    assert out.shape == (1, len(VIDEO_TYPES)) and torch.isfinite(out).all()
+
+
+def test_shipped_benchmark_was_run_on_the_shipped_weights(manifest):
+    bench = json.loads((DEFAULT_WEIGHTS.parent / "bench.json").read_text())
+    assert bench["regimes"]["N"]["weights_sha256"] == manifest["sha256"]
+    assert bench["test_set"]["videos"] >= 300
+    assert bench["model"]["parameters"] == manifest["parameters"]
+    assert bench["latency"]["runs"] >= 20
