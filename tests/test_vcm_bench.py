@@ -41,6 +41,9 @@ def test_bench_reports_accuracy_by_lighting_size_and_latency(weights, tmp_path, 
         assert t["videos"] == 10 and t["videos_bright"] == 5 and t["videos_dim"] == 5
         assert 0.0 <= t["accuracy_bright"] <= 1.0 and 0.0 <= t["accuracy_dim"] <= 1.0
         assert set(t["recall"]) == set(t["recall_dim"])
+        assert (
+            0.0 <= t["held_for_operator"] <= 1.0 and t["wrong_and_not_held"] <= 1.0 - t["held_for_operator"]
+        )
     assert report["model"]["parameters"] > 0 and report["model"]["flops"] > 0
     assert report["paper"]["parameters"] == pytest.approx(121.4e6)
     lat = report["latency"]

@@ -40,6 +40,9 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--latency-video", type=Path, default=None, help="default: the test video nearest 5 s"
     )
+    parser.add_argument(
+        "--threshold", type=float, default=0.6, help="the cell's jobs.min_task_confidence, for the hold rate"
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
     parser.add_argument("--quiet", action="store_true")
 
@@ -66,7 +69,7 @@ def machine() -> dict:
     }
 
 
-def evaluate(classifier, items, progress: bool = True) -> dict:
+def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6) -> dict:
     """Classify every test video through the deployed path (decode + inference)."""
     import numpy as np
     import torch
@@ -95,6 +98,15 @@ def evaluate(classifier, items, progress: bool = True) -> dict:
 
         res[f"recall_{cond}"] = per_class_recall(np.array(labels)[m], pred[m], VIDEO_TYPES)
         res[f"videos_{cond}"] = int(m.sum())
+    # what the runner does with these labels: below the threshold the job waits for the operator
+    probs = np.exp(np.array(logits_like))
+    conf, pred = probs.max(1), probs.argmax(1)
+    sure = conf >= threshold
+    right = pred == np.array(labels)
+    res["threshold"] = threshold
+    res["held_for_operator"] = float((~sure).mean())
+    res["not_held_accuracy"] = float(right[sure].mean()) if sure.any() else None
+    res["wrong_and_not_held"] = float((sure & ~right).mean())
     # ECE and NLL here are of the calibrated probabilities (the *_calibrated keys repeat them)
     return res
 
@@ -197,7 +209,7 @@ def run_bench(args: argparse.Namespace) -> int:
             entry["weights"] = str(weights)
             entry["weights_sha256"] = sha256(weights)
             entry["temperature"] = clf.loaded.temperature
-            entry["test"] = evaluate(clf, test_items, progress=not args.quiet)
+            entry["test"] = evaluate(clf, test_items, progress=not args.quiet, threshold=args.threshold)
             report["regimes"][r] = entry
             last_classifier = clf
         if last_classifier is not None:
@@ -229,6 +241,12 @@ def format_report(report: dict) -> str:
         by_light = ", ".join(f"{k[9:]} {v:.1%}" for k, v in t.items() if k.startswith("accuracy_"))
         head = f"MLM({r}) {e['videos_per_type']}/type: accuracy {t['accuracy']:.1%}"
         lines.append(f"{head} ({by_light}), ECE {t['ece']:.3f}")
+        if t.get("not_held_accuracy") is not None:
+            held, rest, wrong = t["held_for_operator"], t["not_held_accuracy"], t["wrong_and_not_held"]
+            lines.append(
+                f"  at confidence >= {t['threshold']:.2f}: {held:.0%} held for the operator, "
+                f"{rest:.1%} right of the rest, {wrong:.1%} wrong unheld"
+            )
         lines.append(
             "  recall: " + ", ".join(f"{k} {v:.0%}" for k, v in t["recall"].items() if v is not None)
         )
