@@ -183,9 +183,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from mlmd.demo import run_demo
 
     state_dir = _path(args.state_dir) or Path(tempfile.mkdtemp(prefix="mlmd-demo-"))
-    return run_demo(
-        _load_cell(_path(args.config)), state_dir, task=args.task, seed=args.seed, lighting=args.lighting
-    )
+    cell = _load_cell(_path(args.config))
+    return run_demo(cell, state_dir, args.task, args.seed, args.lighting, play_operator=not args.no_operator)
 
 
 # --------------------------------------------------------------------------- parser
@@ -254,6 +253,11 @@ def build_parser(plugin_commands: list | None = None) -> argparse.ArgumentParser
     )
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--lighting", default="bright", choices=["bright", "dim"])
+    p.add_argument(
+        "--no-operator",
+        action="store_true",
+        help="stop at the first hold instead of answering it as the operator would",
+    )
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("plugins", help="list plugins and the components they register")

@@ -48,9 +48,20 @@ def _missing(state: State, unavailable: dict[str, str], plugins: Plugins) -> lis
 
 
 def run_demo(
-    cell: CellConfig, state_dir: Path, task: int = 1, seed: int = 7, lighting: str = "bright"
+    cell: CellConfig,
+    state_dir: Path,
+    task: int = 1,
+    seed: int = 7,
+    lighting: str = "bright",
+    play_operator: bool = True,
 ) -> int:
-    """Run one job end to end; return 0 when it reached DONE, 1 otherwise."""
+    """Run one job end to end; return 0 when it reached DONE, 1 otherwise.
+
+    There is no operator at a demo, so by default the demo answers the holds as one
+    would, knowing which task it demonstrated: at CONFIRM_TASK it confirms or overrides to
+    that task, at CONFIRM_PLAN it confirms; each answer is printed and journaled as the
+    operator's. With ``play_operator=False`` it stops at the first hold.
+    """
     plugins = Plugins.for_cell(cell)
     print(f"mlmd demo: cell {cell.name!r} ({cell.source}), task {task}, seed {seed}, {lighting}")
     print(f"record: {state_dir}")
@@ -69,16 +80,25 @@ def run_demo(
     journal.create_job(job_id, "demo", {**request, "name": "demo"})
     runner = JobRunner(cell, plugins, journal, store, components)
     try:
-        return _run(runner, job_id, unavailable, plugins)
+        return _run(runner, job_id, unavailable, plugins, task if play_operator else None)
     finally:
         for component in components.values():
             getattr(component, "deactivate", lambda: None)()
         journal.close()
 
 
-def _run(runner: JobRunner, job_id: str, unavailable: dict[str, str], plugins: Plugins) -> int:
+def _run(
+    runner: JobRunner, job_id: str, unavailable: dict[str, str], plugins: Plugins, operator: int | None
+) -> int:
     state = runner.journal.get(job_id).state
-    while state not in TERMINAL and state not in HOLDING:
+    while state not in TERMINAL:
+        if state in HOLDING:
+            why = runner.journal.transitions(job_id)[-1].detail
+            if operator is None or state == State.INTERRUPTED:
+                print(f"result: {state}, held for the operator: {why}")
+                return 1
+            state = _answer(runner, job_id, state, operator)
+            continue
         missing = _missing(state, unavailable, plugins)
         if missing:
             print(f"{state:11} NOT AVAILABLE in this installation: {'; '.join(missing)}")
@@ -93,9 +113,20 @@ def _run(runner: JobRunner, job_id: str, unavailable: dict[str, str], plugins: P
         took = (time.perf_counter() - started) * 1000
         print(f"{state_before:11} {last.outcome:8} {took:8.1f} ms  {last.detail}")
     record = runner.journal.get(job_id)
-    if state in HOLDING:
-        why = record.reason or runner.journal.transitions(job_id)[-1].detail
-        print(f"result: {state}, held for the operator: {why}")
-        return 1
     print(f"result: {state}" + (f" ({record.reason})" if record.reason else ""))
     return 0 if state == State.DONE else 1
+
+
+def _answer(runner: JobRunner, job_id: str, state: State, task: int) -> State:
+    """Play the operator at a hold, as a person at the cell would, and say so."""
+    if state == State.CONFIRM_TASK:
+        label = runner.store.load_stage(job_id, State.CLASSIFY)
+        action = "confirm" if label.task == task else "override"
+        new = runner.operator(
+            job_id, action, task=task, reason=f"operator (played by mlmd demo): {action} task {task}"
+        )
+    else:
+        action = "confirm"
+        new = runner.operator(job_id, action, reason="operator (played by mlmd demo): confirm the plan")
+    print(f"{state:11} {action:8} {'':11}  operator (played by mlmd demo, the demo is of task {task})")
+    return new

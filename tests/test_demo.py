@@ -36,3 +36,16 @@ def test_demo_says_plainly_which_stage_is_missing(
     assert "DETECT      NOT AVAILABLE in this installation: no detector named 'not_written_yet'" in out
     assert "not reached: PROMPT, PLAN, EXECUTE" in out
     assert "CLASSIFY    ok" in out  # the stages before it ran for real
+
+
+def test_demo_answers_a_hold_as_the_operator_and_says_so(
+    with_testcell: None, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.3")
+    cell = load_cell_config(write_test_config(tmp_path / "cell.yaml", confirm_before_execute=True))
+    assert run_demo(cell, tmp_path / "a", task=2, play_operator=False) == 1
+    assert "result: CONFIRM_TASK, held for the operator" in capsys.readouterr().out
+    assert run_demo(cell, tmp_path / "b", task=2) == 0
+    out = capsys.readouterr().out
+    assert "CONFIRM_TASK confirm" in out and "CONFIRM_PLAN confirm" in out
+    assert "operator (played by mlmd demo" in out and out.rstrip().endswith("result: DONE")
