@@ -17,6 +17,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from mlmd.components import Component, ComponentContext, StageError
 from mlmd.config import ConfigError
 from mlmd.model import TASKS, VIDEO_TYPES, Demo, JobRequest, TaskLabel
@@ -103,11 +105,26 @@ class VcmClassifier(Component):
         torch.set_num_threads(self.threads)
         self.loaded = load_weights(self.weights)
 
+    def job_clip(self, demo: Demo) -> np.ndarray:
+        """A job's clip from the demo as the core decodes it once for all stages
+        (:mod:`mlmd.video`, frames within 50 ms of each segment's middle): the key-frame
+        finder of the same job then decodes nothing again."""
+        from mlmd.video import decode
+
+        from .video import letterbox, sample_indices
+
+        if self.loaded is None:
+            self.configure()
+        assert self.loaded is not None
+        cfg = self.loaded.config
+        decoded = decode(demo.video)
+        wanted = sample_indices(decoded.frame_count, cfg.frames)
+        return np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
+
     def probabilities(self, video: Path, frame_count: int | None = None) -> dict[str, float]:
         """Calibrated probability of each of the five video types for one video."""
-        import torch
 
-        from .video import normalise, probe, read_frames, sample_indices
+        from .video import probe, read_frames, sample_indices
 
         if self.loaded is None:
             self.configure()
@@ -116,7 +133,15 @@ class VcmClassifier(Component):
         count = frame_count if frame_count and frame_count > 0 else probe(video)[0]
         if count <= 0:
             raise StageError(f"{video}: reports no frames")
-        clip = read_frames(video, sample_indices(count, cfg.frames), cfg.image_size)
+        return self.probabilities_of(read_frames(video, sample_indices(count, cfg.frames), cfg.image_size))
+
+    def probabilities_of(self, clip: np.ndarray) -> dict[str, float]:
+        """Calibrated probabilities for a clip already sampled: uint8 (frames, size, size, 3)."""
+        import torch
+
+        from .video import normalise
+
+        assert self.loaded is not None
         x = torch.from_numpy(normalise(clip, self.loaded.normalisation)).unsqueeze(0)
         with torch.inference_mode():
             logits = self.loaded.model(x)[0]
@@ -127,7 +152,7 @@ class VcmClassifier(Component):
         return probs
 
     def classify(self, demo: Demo, job: JobRequest) -> TaskLabel:
-        probs = self.probabilities(demo.video, demo.frame_count)
+        probs = self.probabilities_of(self.job_clip(demo))
         video_type = max(probs, key=probs.__getitem__)
         return TaskLabel(task=task_of(video_type, job), video_type=video_type, probabilities=probs)
 
