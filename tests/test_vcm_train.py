@@ -167,3 +167,18 @@ def test_temperature_scaling_tempers_overconfident_logits():
     before = expected_calibration_error(F.softmax(logits, 1), labels)
     after = expected_calibration_error(F.softmax(logits / t, 1), labels)
     assert after < 0.5 * before
+
+
+def test_every_model_option_of_the_command_reaches_the_settings():
+    import argparse
+
+    from mlmd_plugins.vcm import settings_from_args, setup_train
+
+    parser = argparse.ArgumentParser()
+    setup_train(parser)
+    argv = ["data", "--out", "o", "--stem", "conv", "--no-motion", "--dropout", "0.2", "--drop-path", "0.3"]
+    s = settings_from_args(parser.parse_args([*argv, "--dim", "64", "--heads", "2", "--frames", "6"]))
+    assert (s.model.stem, s.model.motion, s.model.dropout, s.model.drop_path) == ("conv", False, 0.2, 0.3)
+    assert (s.model.dim, s.model.heads, s.model.frames) == (64, 2, 6)
+    defaults = settings_from_args(parser.parse_args(["data", "--out", "o"]))
+    assert defaults == TrainSettings()  # the command's defaults are the library's

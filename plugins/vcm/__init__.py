@@ -72,7 +72,15 @@ def settings_from_args(args: argparse.Namespace):
     from .train import TrainSettings
 
     model = VcmConfig(
-        frames=args.frames, image_size=args.size, dim=args.dim, depth=args.depth, heads=args.heads
+        frames=args.frames,
+        image_size=args.size,
+        dim=args.dim,
+        depth=args.depth,
+        heads=args.heads,
+        dropout=args.dropout,
+        drop_path=args.drop_path,
+        motion=not args.no_motion,
+        stem=args.stem,
     )
     return TrainSettings(
         model=model,
