@@ -142,6 +142,7 @@ def latency(classifier, video: Path, runs: int) -> dict:
         "frames": count,
         "runs": runs,
         "median_ms": ms(total),
+        "min_ms": round(1000 * min(total), 1),  # the machine's own speed when a shared CPU is busy
         "p90_ms": round(1000 * sorted(total)[int(0.9 * (len(total) - 1))], 1),
         "decode_median_ms": ms(decode),
         "inference_median_ms": ms(infer),
