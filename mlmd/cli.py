@@ -20,6 +20,8 @@ from typing import Any
 from mlmd import __version__
 
 SYSTEM_CONFIG = Path("/etc/mlmd/cell.yaml")
+#: where the systemd service (StateDirectory=mlmd) keeps its control socket
+SERVICE_SOCKET = Path("/var/lib/mlmd/control.sock")
 
 #: Command groups that plugins fill; listed even when empty so `mlmd bench` explains itself.
 GROUPS = {
@@ -47,10 +49,15 @@ def _load_cell(path: Path | None) -> Any:
 
 
 def _socket(args: argparse.Namespace) -> Path:
+    """The daemon's control socket: --socket, $MLMD_SOCKET, the service's (when neither a
+    config nor a state dir is given and the systemd service runs), or the config's."""
     if getattr(args, "socket", None):
         return Path(args.socket)
     if os.environ.get("MLMD_SOCKET"):
         return Path(os.environ["MLMD_SOCKET"])
+    told = getattr(args, "config", None) or getattr(args, "state_dir", None)
+    if not told and SERVICE_SOCKET.exists():
+        return SERVICE_SOCKET
     from mlmd.daemon import control_socket_path, resolve_state_dir
 
     cell = _load_cell(Path(args.config) if getattr(args, "config", None) else None)
