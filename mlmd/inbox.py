@@ -8,6 +8,7 @@ into the job's record, which is atomic: two daemons, or two scans, cannot both t
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import time
@@ -48,7 +49,7 @@ def take(folder: Path, destination: Path) -> Path:
     try:
         os.rename(folder, destination)
     except OSError as exc:
-        if exc.errno != 18:  # EXDEV: another filesystem
+        if exc.errno != errno.EXDEV:  # another filesystem: copy instead
             raise
         shutil.copytree(folder, destination)
         shutil.rmtree(folder)

@@ -50,12 +50,18 @@ from mlmd.model import (
 )
 
 
-def _pause(stage: str) -> None:
-    """Sleep as MLMD_TEST_SLEEP says, and fail as MLMD_TEST_FAIL says, for ``stage``."""
+def _sleep_s(stage: str) -> float:
+    """The seconds MLMD_TEST_SLEEP gives ``stage`` (0 when it names none)."""
     for item in filter(None, os.environ.get("MLMD_TEST_SLEEP", "").split(",")):
         name, _, seconds = item.partition("=")
         if name == stage:
-            time.sleep(float(seconds))
+            return float(seconds)
+    return 0.0
+
+
+def _pause(stage: str) -> None:
+    """Sleep as MLMD_TEST_SLEEP says, and fail as MLMD_TEST_FAIL says, for ``stage``."""
+    time.sleep(_sleep_s(stage))
     if os.environ.get("MLMD_TEST_FAIL") == stage:
         raise StageError(f"test cell: {stage} told to fail")
 
@@ -217,11 +223,7 @@ class RecordingBackend(Component):
         if log:
             with open(log, "a") as f:
                 f.write(f"execute {len(plan.items)} {os.getpid()}\n")
-        seconds = 0.0
-        for item in filter(None, os.environ.get("MLMD_TEST_SLEEP", "").split(",")):
-            name, _, value = item.partition("=")
-            if name == "EXECUTE":
-                seconds = float(value)
+        seconds = _sleep_s("EXECUTE")
         done = 0
         for _ in plan.items:
             if self._stop.wait(seconds / max(len(plan.items), 1)):
