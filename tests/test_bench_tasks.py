@@ -130,3 +130,18 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
     text = (out / "bench_tasks.md").read_text()
     assert "| 1 simple manipulation |" in text and "(68%)" in text and "(96%)" in text
     assert (out / "bench_tasks.png").stat().st_size > 1000
+
+
+def test_prepare_renders_only_the_missing_job_folders(job: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    cached = out / "jobs" / "bright" / "task1" / "seed0000"
+    shutil.copytree(job, cached)
+    stamp = (cached / "ground_truth.json").stat().st_mtime_ns
+    parser = argparse.ArgumentParser()
+    bench.setup(parser)
+    args = parser.parse_args(
+        ["--jobs", "1", "--tasks", "1", "--lighting", "bright", "--out", str(out), "--prepare", "--quiet"]
+    )
+    assert bench.run(args) == 0
+    assert (cached / "ground_truth.json").stat().st_mtime_ns == stamp  # reused, not rendered again
+    assert not (out / "runs").exists() and not (out / "bench_tasks.md").exists()  # nothing was run

@@ -72,6 +72,11 @@ def setup(parser: argparse.ArgumentParser) -> None:
             default=None,
             help=f"detector weights, MLM({size[0].upper()})",
         )
+    parser.add_argument(
+        "--prepare",
+        action="store_true",
+        help="only render the job folders into --out's cache (rendering is most of a first run)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -308,6 +313,9 @@ def run(args: argparse.Namespace) -> int:
                 if not args.quiet:
                     print(f"job folder: task {task} seed {seed} {lighting}", flush=True)
                 folders[(lighting, task, seed)] = job_folder(out, task, seed, lighting, base_cell)
+    if args.prepare:
+        print(f"mlmd bench tasks: {len(folders)} job folders ready under {out / 'jobs'}")
+        return 0
     results: dict[str, list[JobResult]] = {}
     notes: dict[str, list[str]] = {}
     runs = out / "runs" / time.strftime("%Y%m%d-%H%M%S")
