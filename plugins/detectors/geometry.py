@@ -9,8 +9,10 @@
 * Segmentation in a top view: every pixel standing above the table is back-projected to
   the base frame and dropped into an orthographic grid on the table. There an object is
   its true footprint, whatever perspective does to its sides in the image, so objects
-  a few millimetres apart stay apart. Each grid component is one object; its pixels in
-  the image are found again through the grid.
+  a few millimetres apart stay apart. Each grid component is one footprint; its pixels
+  in the image are found again through the grid. A footprint holding a second flat top
+  face well below its highest (a letter pushed against a container's wall) is split in
+  two by height.
 * Each object's top face is the plateau of its highest pixels. It is a plane, so the
   image of it maps to the plane ``z = table + H_o`` by a homography, which gives its
   outline in metres: centre, footprint size, yaw and the mask the shape classifier reads.
@@ -94,13 +96,15 @@ _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1,
 
 def fill_edge_holes(heights: np.ndarray, min_valid: int = 4) -> np.ndarray:
     """Fill missing pixels that have at least ``min_valid`` valid neighbours of 8 with the
-    median of those (in place; returns ``heights``).
+    upper median of those (in place; returns ``heights``).
 
     Stereo depth drops pixels on both sides of a depth edge. The median of a missing
     pixel's neighbours puts it back on the side it belongs to (most of its neighbours are
-    on that side), so faces keep their true outline. Wide holes, such as the band beside
-    a raised edge that one imager cannot see, have too few valid neighbours and stay
-    missing rather than being filled with the wrong surface.
+    on that side), so faces keep their true outline. It is always one neighbour's height,
+    never the mean of two: a value between a top face and the table would be a surface
+    that does not exist (a notch in the top face, a point floating between objects). Wide
+    holes, such as the band beside a raised edge that one imager cannot see, have too few
+    valid neighbours and stay missing rather than being filled with the wrong surface.
     """
     rows, cols = np.nonzero(np.isnan(heights))
     if len(rows) == 0:
@@ -110,12 +114,8 @@ def fill_edge_holes(heights: np.ndarray, min_valid: int = 4) -> np.ndarray:
     valid = np.isfinite(neigh)
     enough = valid.sum(axis=1) >= min_valid
     neigh = neigh[enough]
-    # the median of the valid values: sort NaNs to the end and take the middle valid one
-    neigh.sort(axis=1)
-    count = valid[enough].sum(axis=1)
-    lo = neigh[np.arange(len(neigh)), (count - 1) // 2]
-    hi = neigh[np.arange(len(neigh)), count // 2]
-    heights[rows[enough], cols[enough]] = (lo + hi) / 2
+    neigh.sort(axis=1)  # NaNs sort to the end: the upper median is the middle valid one
+    heights[rows[enough], cols[enough]] = neigh[np.arange(len(neigh)), valid[enough].sum(axis=1) // 2]
     return heights
 
 
@@ -137,9 +137,17 @@ class Region:
         return int(self.cols.min()), int(self.rows.min()), int(self.cols.max()) + 1, int(self.rows.max()) + 1
 
 
+_CROSS = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.float32)
+
+
 def segment(heights: np.ndarray, capture: SceneCapture, table_z: float, settings: Settings) -> list[Region]:
     """Split the pixels above the table into objects by their footprints in a top view."""
-    rows, cols = np.nonzero(heights > settings.min_height)
+    # lone raised pixels are depth noise (they would bridge neighbours in the grid); they are
+    # dropped here, in the image, where a face's pixels are dense
+    raised = (heights > settings.min_height).astype(np.uint8)
+    # (and-ed with itself: OpenCV's opening by an even kernel may shift a pixel outwards)
+    raised &= cv2.morphologyEx(raised, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    rows, cols = np.nonzero(raised)
     if len(rows) == 0:
         return []
     # depth from the (hole-filled) heights, so that filled pixels land where they belong
@@ -152,11 +160,19 @@ def segment(heights: np.ndarray, capture: SceneCapture, table_z: float, settings
     nx, ny = int(ij[:, 0].max()) + 3, int(ij[:, 1].max()) + 3
     grid = np.zeros((ny, nx), np.uint8)
     grid[ij[:, 1], ij[:, 0]] = 1
-    # lone cells are depth noise (they would bridge neighbours); then pixels are a little
-    # sparser than grid cells on high faces: close the gaps
-    grid = cv2.morphologyEx(grid, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    grid = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(grid, connectivity=8)
+    # Pixels land about one per cell, depth noise jittering them by half a cell: a third of
+    # a face's cells get none. A cell between at least three of its four neighbours is
+    # face (twice, for pairs of empty cells); a gap between two objects or beside a thin
+    # strand has at most two. Then an opening cuts the thin strands (side pixels that
+    # bridge objects a few millimetres apart) and a closing smooths what is left.
+    for _ in range(2):
+        grid |= (cv2.filter2D(grid, -1, _CROSS, borderType=cv2.BORDER_CONSTANT) >= 3).astype(np.uint8)
+    opened = cv2.morphologyEx(grid, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    opened = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    # what the opening took from a face's edge goes back to the object beside it
+    near = cv2.dilate(labels.astype(np.float32), np.ones((5, 5), np.uint8)).astype(labels.dtype)
+    labels = np.where((labels == 0) & (grid > 0), near, labels)
     pixel_label = labels[ij[:, 1], ij[:, 0]]
     min_cells = settings.min_area / (res * res)
     order = np.argsort(pixel_label, kind="stable")
@@ -168,9 +184,66 @@ def segment(heights: np.ndarray, capture: SceneCapture, table_z: float, settings
         idx = order[bounds[label] : bounds[label + 1]]
         if len(idx) < 8:
             continue
-        hs = heights[rows[idx], cols[idx]]
-        regions.append(Region(rows[idx], cols[idx], hs, _top_plateau(hs, settings.top_tolerance)))
+        regions.extend(_split_faces(rows[idx], cols[idx], heights[rows[idx], cols[idx]], settings))
     return regions
+
+
+def _split_faces(rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, settings: Settings) -> list[Region]:
+    """One footprint component as one region per top face: an object pushed against a
+    taller one (a letter against a container's wall) has no gap to it in the top view,
+    but its own flat top face well below the other's. Sides are ramps, too thin at any
+    one height to hold a face-sized flat patch."""
+    regions = []
+    for _ in range(4):  # at most a few objects lean on one another
+        top = _top_plateau(hs, settings.top_tolerance)
+        low = hs < top - 2 * settings.top_tolerance
+        face = _flat_patch(rows[low], cols[low], hs[low], settings) if low.sum() >= _MIN_FACE_PX else None
+        if face is None:
+            break
+        part = np.flatnonzero(low)[face]
+        top_part = _top_plateau(hs[part], settings.top_tolerance)
+        regions.append(Region(rows[part], cols[part], hs[part], top_part))
+        keep = np.ones(len(hs), bool)
+        keep[part] = False
+        rows, cols, hs = rows[keep], cols[keep], hs[keep]
+    regions.append(Region(rows, cols, hs, _top_plateau(hs, settings.top_tolerance)))
+    return regions
+
+
+_MIN_FACE_PX = 150  # image pixels of the smallest top face worth splitting off (about 150 mm^2)
+_MIN_FACE_WIDTH_PX = 15  # and its narrowest width (the smallest catalogue object is 30 mm across)
+
+
+def _flat_patch(rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, settings: Settings) -> np.ndarray | None:
+    """Which of these pixels form the largest flat patch of at least :data:`_MIN_FACE_PX`
+    pixels around their most common height, with the pixels next to it (its edges); None
+    when there is none. Indexes into the inputs."""
+    # half the top tolerance: about 2.5 sigma of depth noise, a strip of a pixel or two
+    # across a steep side
+    tol = settings.top_tolerance / 2
+    bins = np.floor(hs / tol).astype(np.int64)
+    values, counts = np.unique(bins, return_counts=True)
+    mode = (values[np.argmax(counts)] + 0.5) * tol
+    near = np.abs(hs - mode) <= tol
+    r0, c0 = rows.min(), cols.min()
+    mask = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), np.uint8)
+    mask[rows[near] - r0, cols[near] - c0] = 1
+    # a 5x5 opening removes strips of a side's ramp that happen to lie at this height
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n < 2:
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if stats[best, cv2.CC_STAT_AREA] < _MIN_FACE_PX:
+        return None
+    patch = (labels == best).astype(np.uint8)
+    # a face is as wide as an object; a long strip is a terrace of a side (a rendered or
+    # stepped wall)
+    (_, _), (w, h), _ = cv2.minAreaRect(cv2.findNonZero(patch))
+    if min(w, h) < _MIN_FACE_WIDTH_PX:
+        return None
+    grown = cv2.dilate(patch, np.ones((5, 5), np.uint8))
+    return np.flatnonzero(grown[rows - r0, cols - c0] > 0)
 
 
 def _top_plateau(hs: np.ndarray, tolerance: float) -> float:

@@ -71,7 +71,7 @@ class OpenCVDetector(Component):
         source = self.cell.source or "cell config"
         try:
             classes = tuple(self.cell.classes)
-            self.templates = build_templates(classes, self.geometry.shape_resolution)
+            self.templates = build_templates(classes, self.geometry.shape_resolution, pixel=self._pixel())
             self.colour_templates = build_templates(
                 classes, self.geometry.shape_resolution, filled_containers=True
             )
@@ -81,6 +81,12 @@ class OpenCVDetector(Component):
                 "classes",
                 f"the opencv detector needs a catalogue shape for every class: {exc.args[0]}",
             ) from None
+
+    def _pixel(self) -> float:
+        """What one image pixel spans (m) on a face 2 cm above the table, below the camera."""
+        k = self.cell.camera.intrinsics.intrinsics()
+        above = float(self.cell.camera.pose.pose().position[2]) - self.cell.table.height - 0.02
+        return max(above, 0.05) / max(k.fx, k.fy)
 
     def detect(self, capture: SceneCapture) -> DetectedScene:
         from .colour_segment import has_depth

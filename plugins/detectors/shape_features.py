@@ -45,6 +45,7 @@ _FLOORS = np.array([0.0, 0.03, 0.03, 0.4, 0.05, 0.06, *([0.01] * 7)])
 _MIN_HOLE = 0.05  # of the filled area: smaller enclosed gaps are a narrow pocket pinched shut
 _DEEP_BAY = 0.2  # of the size
 _SMOOTH = 0.0012  # m: notches narrower than this are depth holes at the edge, closed first
+_DESPUR = 0.0015
 _SIZE_FLOOR = 0.06  # of the template's size: instances vary in scale by about 8 %
 _APPEARANCE_PENALTY = 100.0
 
@@ -53,6 +54,9 @@ def describe(mask: np.ndarray, res: float) -> np.ndarray | None:
     """The feature vector (see :data:`FEATURES`) of a binary top-face mask of ``res`` m/cell."""
     k = max(round(_SMOOTH / res), 1)
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    j = max(round(_DESPUR / res), 1)
+    if j > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (j, j)))
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None
@@ -189,10 +193,17 @@ class Template:
 
 
 def build_templates(
-    class_names: Sequence[str], res: float, filled_containers: bool = False
+    class_names: Sequence[str], res: float, filled_containers: bool = False, pixel: float | None = None
 ) -> list[Template]:
     """Templates of the given classes from the catalogue (``KeyError`` for an unknown one);
-    ``filled_containers`` as in :func:`template_polygons`."""
+    ``filled_containers`` as in :func:`template_polygons`.
+
+    With ``pixel`` (m: what one image pixel spans on the faces) every template face is
+    taken as the camera samples it (:func:`sampled`), so that its features carry the same
+    ragged edge as a measured face's: a measured pentagon is some 5 % less solid than the
+    polygon, which is half the way to a flower.
+    """
+    rng = np.random.default_rng(0)  # the same templates on every run
     out = []
     for name in class_names:
         shape = shape_of(name)
@@ -202,7 +213,12 @@ def build_templates(
             for yaw in np.linspace(0.0, math.pi / 2, 7):
                 c, s = math.cos(yaw), math.sin(yaw)
                 rot = np.array([[c, -s], [s, c]]) * scale
-                f = describe(rasterise([p @ rot.T for p in polys], [h @ rot.T for h in holes], res), res)
+                turned, turned_holes = [p @ rot.T for p in polys], [h @ rot.T for h in holes]
+                if pixel is None:
+                    mask = rasterise(turned, turned_holes, res)
+                else:
+                    mask = sampled(turned, turned_holes, res, pixel, rng)
+                f = describe(mask, res)
                 if f is not None:
                     feats.append(f)
         arr = np.array(feats)
@@ -212,6 +228,29 @@ def build_templates(
         spread = np.sqrt(arr.std(axis=0) ** 2 + floors**2)
         out.append(Template(name, mean, spread))
     return out
+
+
+_EDGE_LOSS = 0.3  # of a face's edge pixels that depth loses and nothing fills
+
+
+def sampled(
+    polys: Sequence[np.ndarray],
+    holes: Sequence[np.ndarray],
+    res: float,
+    pixel: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """A face as the camera sees it, on a grid of ``res``: rasterised on a lattice of
+    ``pixel`` at a random sub-pixel offset, some of its edge pixels lost (stereo depth
+    drops them and the hole filling restores only part), closed like a measured face,
+    and brought to ``res`` by the same bilinear warp."""
+    shift = rng.uniform(0.0, pixel, 2)
+    coarse = rasterise([p + shift for p in polys], [h + shift for h in holes], pixel)
+    edge = cv2.morphologyEx(coarse, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    coarse[edge & (coarse > 0) & (rng.random(coarse.shape) < _EDGE_LOSS)] = 0
+    coarse = cv2.morphologyEx(coarse, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    up = cv2.resize(coarse, None, fx=pixel / res, fy=pixel / res, interpolation=cv2.INTER_LINEAR)
+    return (up > 127).astype(np.uint8) * 255
 
 
 @dataclass(frozen=True)
