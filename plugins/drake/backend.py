@@ -26,13 +26,22 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from mlmd_plugins.drake.cell import CONTAINER_FLOOR_M, add_table, container_pieces, extruded, object_height
+from mlmd_plugins.drake.cell import CONTAINER_FLOOR_M, add_table
 from mlmd_plugins.drake.robot import add_irb120
-from pydrake.math import RigidTransform, RotationMatrix
+from mlmd_plugins.drake.simparts import (
+    SEAL_TOLERANCE_M,
+    PartState,
+    Run,
+    no_part_note,
+    part_under_cup,
+    parts_of,
+    register_visuals,
+    yaw_of,
+)
+from pydrake.math import RigidTransform
 from pydrake.multibody.tree import SpatialInertia, UnitInertia
 from pydrake.planning import RobotDiagramBuilder
 
@@ -42,24 +51,12 @@ from mlmd.goals import point_in_polygon
 from mlmd.model import DetectedScene, ExecutionReport, GripperCommand, Move, Plan, Pose
 from mlmd.shapes import shape_of
 
-#: how far the cup's lip may be from a part's top face and still seal
-SEAL_TOLERANCE_M = 0.006
-COLOURS = {"white_container": (0.95, 0.95, 0.95, 1.0), "black_container": (0.1, 0.1, 0.1, 1.0)}
-
-
-@dataclass
-class _Part:
-    """A scene object as the simulation moves it: top-face centre and yaw."""
-
-    class_name: str
-    position: np.ndarray
-    yaw: float
-    height: float
-    container: bool
+__all__ = ["MODES", "SEAL_TOLERANCE_M", "DrakeSimBackend"]
+MODES = ("kinematic", "dynamic")
 
 
 class DrakeSimBackend(Component):
-    """Implements :class:`mlmd.components.RobotBackend` by playback in Drake."""
+    """Implements :class:`mlmd.components.RobotBackend` in a Drake model of the cell."""
 
     name = "drake_sim"
 
@@ -68,12 +65,17 @@ class DrakeSimBackend(Component):
         self.data_dir = context.data_dir
         s = dict(context.settings)
         where = "stages.backend.settings"
-        known = {"realtime_factor", "meshcat", "meshcat_port", "record_html"}
+        known = {"mode", "realtime_factor", "meshcat", "meshcat_port", "record_html"}
         for key in s:
             if key not in known:
                 raise ConfigError(
                     self.cell.source, f"{where}.{key}", f"unknown setting; expected one of {sorted(known)}"
                 )
+        self.mode = s.get("mode", "kinematic")
+        if self.mode not in MODES:
+            raise ConfigError(
+                self.cell.source, f"{where}.mode", f"expected one of {', '.join(MODES)}, got {self.mode!r}"
+            )
         self.meshcat_wanted = s.get("meshcat", False)
         if not isinstance(self.meshcat_wanted, bool):
             raise ConfigError(
@@ -111,28 +113,47 @@ class DrakeSimBackend(Component):
         self.meshcat = None
 
     def stop(self) -> None:
-        """End the playback at once (from any thread); ``execute`` returns completed=False."""
+        """End the run at once (from any thread); ``execute`` returns completed=False."""
         self._stop.set()
+
+    def execute(self, plan: Plan, scene: DetectedScene) -> ExecutionReport:
+        """Run ``plan`` in the cell rebuilt from ``scene``; report the parts' final poses."""
+        self._stop.clear()
+        recording = self.record_html is not None and self.meshcat is not None
+        if recording:
+            self.meshcat.StartRecording(frames_per_second=30.0)
+        if self.mode == "dynamic":
+            from mlmd_plugins.drake.dynamic import simulate
+
+            run = simulate(self.cell, plan, scene, self.meshcat, self._stop, self.realtime_factor)
+        else:
+            run = self._play_plan(plan, scene)
+        artifacts: tuple[Path, ...] = ()
+        if recording:
+            self.meshcat.StopRecording()
+            self.meshcat.PublishRecording()
+            path = self.record_html if self.record_html.is_absolute() else self.data_dir / self.record_html
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(self.meshcat.StaticHtml())
+            artifacts = (path,)
+        notes = "; ".join(run.notes)
+        detail = notes if run.completed else "stopped" + (f"; {notes}" if notes else "")
+        return ExecutionReport(
+            backend="drake_sim",
+            completed=run.completed,
+            items_executed=run.items_executed,
+            items_total=len(plan.items),
+            final_poses=run.final_poses,
+            detail=detail,
+            artifacts=artifacts,
+            releases=run.releases,
+        )
 
     # ----------------------------------------------------------------- playback
 
-    def execute(self, plan: Plan, scene: DetectedScene) -> ExecutionReport:
-        """Play ``plan`` back in the cell rebuilt from ``scene``; report the parts' final poses."""
-        self._stop.clear()
-        parts = [
-            _Part(
-                o.class_name,
-                np.array(o.position, float),
-                o.yaw,
-                object_height(o),
-                shape_of(o.class_name).container,
-            )
-            for o in scene.objects
-        ]
+    def _play_plan(self, plan: Plan, scene: DetectedScene) -> Run:
+        parts = parts_of(scene)
         world = _World(self.cell, parts, self.meshcat)
-        recording = self.record_html is not None and world.meshcat is not None
-        if recording:
-            world.meshcat.StartRecording(frames_per_second=30.0)
         held: tuple[int, RigidTransform] | None = None
         notes: list[str] = []
         releases: list[tuple[int, Pose]] = []
@@ -146,8 +167,8 @@ class DrakeSimBackend(Component):
                 if item.closed:
                     held = world.grasp(item.step_index, notes)
                 elif held is not None:
-                    world.release(*held)
-                    releases.append((held[0], p_pose(world.parts[held[0]])))
+                    world.release(held[0])
+                    releases.append((held[0], world.parts[held[0]].pose()))
                     held = None
             elif isinstance(item, Move):
                 clock, ok = self._play(world, item, held, clock)
@@ -157,24 +178,8 @@ class DrakeSimBackend(Component):
             else:
                 raise StageError(f"plan item {executed}: unknown kind {type(item).__name__}")
             executed += 1
-        artifacts: tuple[Path, ...] = ()
-        if recording:
-            world.meshcat.StopRecording()
-            world.meshcat.PublishRecording()
-            path = self.record_html if self.record_html.is_absolute() else self.data_dir / self.record_html
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(world.meshcat.StaticHtml())
-            artifacts = (path,)
-        detail = "; ".join(notes) if completed else "stopped" + (f"; {'; '.join(notes)}" if notes else "")
-        return ExecutionReport(
-            backend="drake_sim",
-            completed=completed,
-            items_executed=executed,
-            items_total=len(plan.items),
-            final_poses={i: p_pose(p) for i, p in enumerate(parts)},
-            detail=detail,
-            artifacts=artifacts,
-            releases=tuple(releases),
+        return Run(
+            completed, executed, {i: p.pose() for i, p in enumerate(parts)}, tuple(releases), tuple(notes)
         )
 
     def _play(self, world: _World, move: Move, held, clock: float) -> tuple[float, bool]:
@@ -192,21 +197,23 @@ class DrakeSimBackend(Component):
         return clock + move.trajectory.duration, True
 
 
-def p_pose(part: _Part) -> Pose:
-    return Pose.from_xyz_rpy(tuple(part.position), (0.0, 0.0, part.yaw))  # type: ignore[arg-type]
-
-
 class _World:
     """The plant with the arm, the table and one free body per scene object."""
 
-    def __init__(self, cell, parts: list[_Part], meshcat) -> None:
+    def __init__(self, cell, parts: list[PartState], meshcat) -> None:
         self.cell, self.parts, self.meshcat = cell, parts, meshcat
         builder = RobotDiagramBuilder(time_step=0.0)
         plant = builder.plant()
         self.handles = add_irb120(plant, builder.parser(), cell.robot.tool)
         add_table(plant, cell)
         parts_instance = plant.AddModelInstance("parts")
-        self.bodies = [self._add_part(plant, parts_instance, i, p) for i, p in enumerate(parts)]
+        self.bodies = []
+        for i, p in enumerate(parts):
+            # kinematic bodies: only their poses matter, not their inertia
+            inertia = SpatialInertia(0.02, np.zeros(3), UnitInertia.SolidBox(0.03, 0.03, 0.03))
+            body = plant.AddRigidBody(f"part_{i}_{p.class_name}", parts_instance, inertia)
+            register_visuals(plant, body, RigidTransform(), i, p)
+            self.bodies.append(body)
         plant.Finalize()
         if meshcat is not None:
             from pydrake.geometry import MeshcatVisualizer
@@ -220,28 +227,8 @@ class _World:
         for i in range(len(parts)):
             self._place_body(i)
 
-    def _add_part(self, plant, instance, i: int, part: _Part):
-        body = plant.AddRigidBody(
-            f"part_{i}_{part.class_name}",
-            instance,
-            SpatialInertia(0.02, np.zeros(3), UnitInertia.SolidBox(0.03, 0.03, 0.03)),
-        )
-        shape = shape_of(part.class_name)
-        colour = np.array(COLOURS.get(part.class_name, (0.2, 0.5, 0.9, 1.0)))
-        # body frame at the object's top-face centre, as detections and reports give it
-        if part.container:
-            for k, (piece, X) in enumerate(container_pieces(shape)):
-                plant.RegisterVisualGeometry(body, X, piece, f"part_{i}_{k}", colour)
-        else:
-            plant.RegisterVisualGeometry(
-                body, RigidTransform(), extruded(shape, -part.height, 0.0, f"part_{i}"), f"part_{i}", colour
-            )
-        return body
-
     def _place_body(self, i: int) -> None:
-        p = self.parts[i]
-        X = RigidTransform(RotationMatrix.MakeZRotation(p.yaw), p.position)
-        self.plant.SetFreeBodyPose(self.context, self.bodies[i], X)
+        self.plant.SetFreeBodyPose(self.context, self.bodies[i], self.parts[i].transform())
 
     def tcp_pose(self) -> RigidTransform:
         return self.plant.CalcRelativeTransform(self.context, self.plant.world_frame(), self.handles.tcp)
@@ -252,8 +239,7 @@ class _World:
             i, X_TO = held
             X_WO = self.tcp_pose() @ X_TO
             self.parts[i].position = X_WO.translation().copy()
-            m = X_WO.rotation().matrix()
-            self.parts[i].yaw = math.atan2(m[1, 0], m[0, 0])
+            self.parts[i].yaw = yaw_of(X_WO.rotation())
             self._place_body(i)
 
     def show(self, t: float) -> None:
@@ -263,21 +249,13 @@ class _World:
 
     def grasp(self, step_index: int, notes: list[str]) -> tuple[int, RigidTransform] | None:
         X_WT = self.tcp_pose()
-        tcp = X_WT.translation()
-        for i, p in enumerate(self.parts):
-            if p.container or abs(tcp[2] - p.position[2]) > SEAL_TOLERANCE_M:
-                continue
-            outline = shape_of(p.class_name).placed(p.position[0], p.position[1], p.yaw)
-            if point_in_polygon(tcp[:2], outline):
-                X_WO = RigidTransform(RotationMatrix.MakeZRotation(p.yaw), p.position)
-                return i, X_WT.inverse() @ X_WO
-        notes.append(
-            f"step {step_index}: the suction cup found no part at "
-            f"({tcp[0]:.3f}, {tcp[1]:.3f}, {tcp[2]:.3f}) m"
-        )
-        return None
+        i = part_under_cup(X_WT, self.parts)
+        if i is None:
+            notes.append(no_part_note(step_index, X_WT))
+            return None
+        return i, X_WT.inverse() @ self.parts[i].transform()
 
-    def release(self, i: int, X_TO: RigidTransform) -> None:
+    def release(self, i: int) -> None:
         part = self.parts[i]
         x, y = part.position[:2]
         part.position = np.array([x, y, self.surface_below(i, x, y) + part.height])
