@@ -1,8 +1,10 @@
-"""The "drake_sim" robot backend: a plan played back on the IRB120 in a Drake model of the cell.
+"""The "drake_sim" robot backend: a plan run on the IRB120 in a Drake model of the cell.
 
-This is *kinematic* playback, not a dynamic simulation: the arm is set to the plan's
-joint positions at every trajectory sample, through the same MultibodyPlant as the
-planner's, and parts are rigid bodies moved by the rules of a vacuum cup:
+Two modes (setting ``mode``):
+
+``kinematic`` (the default): playback. The arm is set to the plan's joint positions at
+every trajectory sample, through the same MultibodyPlant as the planner's, and parts are
+rigid bodies moved by the rules of a vacuum cup:
 
 * on ``closed`` the cup picks up the part whose top face is under the TCP (the TCP
   inside its outline, within ``SEAL_TOLERANCE_M`` of its top); none, and it holds nothing;
@@ -10,15 +12,27 @@ planner's, and parts are rigid bodies moved by the rules of a vacuum cup:
 * on ``open`` the part drops straight down onto what is under its centre: another
   part's top, a container's floor, or the table, keeping its yaw.
 
-Dynamic simulation (time_step 1e-3) would add contact forces between cup and part but
-would not change where a part ends up, at ten times the cost; playback also runs as
-fast as the CPU allows unless ``realtime_factor`` is set. ``stop()`` from any thread
-ends the playback before the next sample.
+``dynamic``: a discrete-time simulation (1 ms steps, SAP contact): the arm servoed along
+the plan, parts free bodies with mass and contact, held by a weld constraint while the
+cup is sealed on them, falling and settling under gravity when let go
+(:mod:`mlmd_plugins.drake.dynamic`). Where parts end up agrees with playback to a fraction
+of a millimetre on the plans of the tests; what it adds is physics: a part let go from
+high, or onto an edge, lands where contact puts it, not straight below.
 
-Settings: ``realtime_factor`` (0 = as fast as possible; 1 = real time), ``meshcat``
-(true: show the run in Meshcat on localhost, real time unless told otherwise),
-``meshcat_port``, ``record_html`` (a path, relative ones under the component's data
-directory: a static HTML replay of the run, listed in the report's artifacts).
+Playback stays the default because of the cost: one pick-and-place (3.4 s of motion)
+takes 1.1 s of one CPU core to simulate and 0.012 s to play back, and the predictor
+benchmarks and the test suite run hundreds of plans. Measured with
+``OMP_NUM_THREADS=1 python -m mlmd_plugins.drake.dynamic`` on the 2-core build machine.
+
+Both modes run as fast as the CPU allows unless ``realtime_factor`` is set, and end
+within a moment when ``stop()`` is called from any thread (playback before its next
+sample, the simulation within 20 ms of simulated time).
+
+Settings: ``mode`` (``kinematic`` or ``dynamic``), ``realtime_factor`` (0 = as fast as
+possible; 1 = real time), ``meshcat`` (true: show the run in Meshcat on localhost, real
+time unless told otherwise), ``meshcat_port``, ``record_html`` (a path, relative ones
+under the component's data directory: a static HTML replay of the run, listed in the
+report's artifacts).
 """
 
 from __future__ import annotations

@@ -7,10 +7,13 @@ One MultibodyPlant, stepped every ``TIME_STEP_S`` (1 ms) with the SAP contact so
   and velocities (a TrajectorySource, linear between the plan's samples). SAP treats
   these controllers implicitly, so stiff gains are stable at this step. Gravity is off for
   the arm: the robot's controller compensates it, and the servos only have the motion's
-  own dynamics and the held part's weight to correct.
+  own dynamics and the held part's weight to correct. The report's detail gives the
+  largest TCP tracking error seen (0.02 mm on the tests' plans).
 * The table and the containers are rigid and fixed; every other object is a free body of
   ``PART_DENSITY_KG_M3`` with the mass and inertia of its outline's convex hull (extruded
-  to its height), which is also its compliant hydroelastic contact geometry.
+  to its height). Its compliant hydroelastic contact geometry is that hull with at most
+  ``HULL_VERTICES`` vertices (within 0.3 mm of the outline; round parts cost 5 times as
+  much with all 48).
 * Suction: every part has a weld constraint to a "cup" body, all inactive. The cup body
   hangs on the flange by a locked 6-dof joint. When the plan closes the cup and the seal
   rule of the kinematic mode finds a part's top face under it (:func:`part_under_cup`,
@@ -24,12 +27,14 @@ The report's poses come from the simulated bodies: each part's frame is its top-
 centre (z up, as the detector reports it), containers unchanged. A put-down's entry in
 ``releases`` is where the part lies at the next grasp, or at the end, once it has settled.
 
-``stop()`` takes effect within ``CHUNK_STEPS`` steps of simulated time: the simulator is advanced in
-chunks of that length and the flag checked between them.
+``stop()`` takes effect within ``CHUNK_STEPS`` steps (20 ms) of simulated time: the
+simulator advances in chunks of that length and the flag is checked between them.
 
-Cost (1 thread, this project's 2-core build machine): the one-step plan of
-tests/test_drake_dynamic.py (3.4 s of motion) takes 1.2 s to simulate, against 8 ms for
-kinematic playback; see the backend's docstring for the command.
+Cost, measured with ``OMP_NUM_THREADS=1 python -m mlmd_plugins.drake.dynamic`` (best of
+3, on the 2-core build machine shared with other jobs, load average ~6): one pick-and-place
+(a pentagon into a container, 8 items, 3.43 s of motion, 3.53 s simulated with the
+settling) takes 1.07-1.25 s of wall time against 0.012 s for kinematic playback, about 90
+times as much; most of it is the arm's own stepping (0.2 ms a step with no parts).
 """
 
 from __future__ import annotations
