@@ -12,8 +12,8 @@ One MultibodyPlant, stepped every ``TIME_STEP_S`` (1 ms) with the SAP contact so
 * The table and the containers are rigid and fixed; every other object is a free body of
   ``PART_DENSITY_KG_M3`` with the mass and inertia of its outline's convex hull (extruded
   to its height). Its compliant hydroelastic contact geometry is that hull with at most
-  ``HULL_VERTICES`` vertices (within 0.3 mm of the outline; round parts cost 5 times as
-  much with all 48).
+  ``HULL_VERTICES`` vertices (within 0.3 mm of the outline; with all 48 of its vertices a
+  round part made a step cost three times as much).
 * Suction: every part has a weld constraint to a "cup" body, all inactive. The cup body
   hangs on the flange by a locked 6-dof joint. When the plan closes the cup and the seal
   rule of the kinematic mode finds a part's top face under it (:func:`part_under_cup`,
@@ -63,6 +63,7 @@ from pydrake.geometry import (
     Box,
     CollisionFilterDeclaration,
     GeometrySet,
+    Meshcat,
     MeshcatVisualizer,
     ProximityProperties,
 )
@@ -96,8 +97,8 @@ PART_DENSITY_KG_M3 = 700.0
 #: hydroelastic modulus of the parts (a stiff plastic); table and containers are rigid
 PART_MODULUS_PA = 1.0e7
 FRICTION = CoulombFriction(0.6, 0.5)
-#: a part's contact hull keeps at most this many of its outline's hull vertices: a round
-#: part's 48 cost 1.4 ms a step, 16 cost 0.3 ms and stray 0.3 mm from the outline
+#: a part's contact hull keeps at most this many of its outline's hull vertices: with a
+#: round part's 48 a step took 1.4 ms, with 16 it takes 0.5 ms, 0.3 mm off the outline
 HULL_VERTICES = 16
 #: the cup seals only on a part lying within this angle of flat
 SEAL_TILT_RAD = 0.2
@@ -150,7 +151,9 @@ def timeline(plan: Plan, q_start: np.ndarray) -> Timeline:
 class DynamicCell:
     """The plant for one run: arm, fixed cell, free parts, suction cup; and its simulator."""
 
-    def __init__(self, cell: CellConfig, parts: list[PartState], plan: Timeline, meshcat) -> None:
+    def __init__(
+        self, cell: CellConfig, parts: list[PartState], plan: Timeline, meshcat: Meshcat | None
+    ) -> None:
         self.parts = parts
         builder = DiagramBuilder()
         config = MultibodyPlantConfig(
@@ -337,7 +340,7 @@ def simulate(
     cell: CellConfig,
     plan: Plan,
     scene: DetectedScene,
-    meshcat,
+    meshcat: Meshcat | None,
     stop: threading.Event,
     realtime_factor: float = 0.0,
 ) -> Run:
