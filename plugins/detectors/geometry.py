@@ -88,23 +88,25 @@ def height_map(capture: SceneCapture, table_z: float, depth_unit_m: float = 0.00
     d = depth.astype(np.float32) * np.float32(depth_unit_m)
     heights = (maps.table_depth - d) * maps.vertical
     heights[depth == 0] = np.nan
-    return fill_edge_holes(heights)
+    return fill_edge_holes(heights, rgb=capture.rgb)
 
 
 _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 
-def fill_edge_holes(heights: np.ndarray, min_valid: int = 4) -> np.ndarray:
+def fill_edge_holes(heights: np.ndarray, min_valid: int = 4, rgb: np.ndarray | None = None) -> np.ndarray:
     """Fill missing pixels that have at least ``min_valid`` valid neighbours of 8 with the
-    upper median of those (in place; returns ``heights``).
+    height of one of those (in place; returns ``heights``): the neighbour nearest in
+    colour when ``rgb`` is given, else the upper median.
 
-    Stereo depth drops pixels on both sides of a depth edge. The median of a missing
-    pixel's neighbours puts it back on the side it belongs to (most of its neighbours are
-    on that side), so faces keep their true outline. It is always one neighbour's height,
-    never the mean of two: a value between a top face and the table would be a surface
-    that does not exist (a notch in the top face, a point floating between objects). Wide
-    holes, such as the band beside a raised edge that one imager cannot see, have too few
-    valid neighbours and stay missing rather than being filled with the wrong surface.
+    Stereo depth drops pixels on both sides of a depth edge. Such a pixel belongs to the
+    surface it looks like, so the neighbour of its colour puts it back on its own side
+    and faces keep their true outline (the median would bias it to the majority: the
+    narrow bays of an E would close). It is always one neighbour's height, never a mean
+    of two: a value between a top face and the table would be a surface that does not
+    exist (a notch in the top face, a point floating between objects). Wide holes, such
+    as the band beside a raised edge that one imager cannot see, have too few valid
+    neighbours and stay missing rather than being filled with the wrong surface.
     """
     rows, cols = np.nonzero(np.isnan(heights))
     if len(rows) == 0:
@@ -113,9 +115,18 @@ def fill_edge_holes(heights: np.ndarray, min_valid: int = 4) -> np.ndarray:
     neigh = np.stack([padded[rows + 1 + dy, cols + 1 + dx] for dy, dx in _NEIGHBOURS], axis=1)
     valid = np.isfinite(neigh)
     enough = valid.sum(axis=1) >= min_valid
-    neigh = neigh[enough]
+    rows, cols, neigh, valid = rows[enough], cols[enough], neigh[enough], valid[enough]
+    if rgb is not None:
+        colour = np.pad(rgb.astype(np.int32), ((1, 1), (1, 1), (0, 0)), mode="edge")
+        own = colour[rows + 1, cols + 1]
+        diff = np.stack(
+            [np.abs(colour[rows + 1 + dy, cols + 1 + dx] - own).sum(axis=1) for dy, dx in _NEIGHBOURS], axis=1
+        )
+        pick = np.argmin(np.where(valid, diff, np.iinfo(np.int32).max), axis=1)  # valid ones only
+        heights[rows, cols] = neigh[np.arange(len(neigh)), pick]
+        return heights
     neigh.sort(axis=1)  # NaNs sort to the end: the upper median is the middle valid one
-    heights[rows[enough], cols[enough]] = neigh[np.arange(len(neigh)), valid[enough].sum(axis=1) // 2]
+    heights[rows, cols] = neigh[np.arange(len(neigh)), valid.sum(axis=1) // 2]
     return heights
 
 
@@ -138,16 +149,16 @@ class Region:
 
 
 _CROSS = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], np.float32)
+_RING = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], np.float32)
 
 
 def segment(heights: np.ndarray, capture: SceneCapture, table_z: float, settings: Settings) -> list[Region]:
     """Split the pixels above the table into objects by their footprints in a top view."""
-    # lone raised pixels are depth noise (they would bridge neighbours in the grid); they are
-    # dropped here, in the image, where a face's pixels are dense
+    # raised pixels with fewer than two raised neighbours are depth noise (they would bridge
+    # objects in the grid); they are dropped here, in the image, where faces are dense
     raised = (heights > settings.min_height).astype(np.uint8)
-    # (and-ed with itself: OpenCV's opening by an even kernel may shift a pixel outwards)
-    raised &= cv2.morphologyEx(raised, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    rows, cols = np.nonzero(raised)
+    neighbours = cv2.filter2D(raised, -1, _RING, borderType=cv2.BORDER_CONSTANT)
+    rows, cols = np.nonzero(raised & (neighbours >= 2))
     if len(rows) == 0:
         return []
     # depth from the (hole-filled) heights, so that filled pixels land where they belong
