@@ -4,8 +4,10 @@ The set is a detection dataset written by ``mlmd synth detection`` (RGB, depth, 
 labels and ground-truth JSON with base-frame poses), every image of it. For each detector
 and lighting condition: mAP@0.5, mAP@0.5:0.95, AP@0.5 per class; the centre error (mm,
 in the base frame's xy plane) and the height error (mm, dragged objects) of detections
-matched to ground truth (same class, IoU >= 0.5); latency per scene on the set threads.
-The learned detector is run once per weights file given (5 and 20 images per class).
+matched to ground truth (same class, IoU >= 0.5); latency per scene on the set threads,
+after one untimed warm-up scene. The learned detector is run once per weights file given
+(5 and 20 images per class); the opencv detector is training-free and reported once.
+Every entry is checked against issue 5's targets (:data:`TARGETS`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,16 @@ from mlmd.model import SceneCapture
 from .metrics import ImageResult, evaluate, iou_matrix
 
 YOLOV8N = {"params_m": 3.2, "gflops_640": 8.7}
+
+#: Issue 5's targets: per lighting condition for 20 images per class (and for the
+#: training-free detector); mAP@0.5 alone for 5 per class; latency for every detector.
+TARGETS = {
+    "map50_at_20_per_class": 0.99,
+    "map50_at_5_per_class": 0.95,
+    "centre_error_mm": 2.0,
+    "height_error_mm": 2.0,
+    "latency_ms": 40.0,
+}
 
 
 @dataclass(frozen=True)
@@ -53,6 +65,8 @@ def load_bench_set(data_yaml: Path, cell: CellConfig) -> list[BenchImage]:
 
 def bench_detector(detector, images: list[BenchImage], names: tuple[str, ...]) -> dict:
     """Metrics of one detector over ``images``, overall and per lighting condition."""
+    if images:
+        detector.detect(images[0].capture)  # warm-up: lazy imports, cached camera maps
     per_image = []
     for item in images:
         start = time.perf_counter()
@@ -107,9 +121,98 @@ def _summarise(per_image, names: tuple[str, ...]) -> dict:
         "height_error_mm": stats(height_mm),
         "latency_ms": {
             "mean": 1000 * float(np.mean(latency)),
+            "median": 1000 * float(np.median(latency)),
             "p95": 1000 * float(np.percentile(latency, 95)),
         },
     }
+
+
+def check_targets(entry: Mapping, per_class: int | None) -> dict:
+    """Which of :data:`TARGETS` one detector's report meets: ``per_class`` is its training
+    images per class (None: training-free, held to the 20-per-class targets)."""
+    out: dict = {}
+    need = TARGETS["map50_at_5_per_class"] if per_class is not None and per_class < 20 else None
+    for cond in ("bright", "dim"):
+        if cond not in entry:
+            continue
+        c = entry[cond]
+        if need is not None:
+            out[f"{cond}_map50>={need}"] = c["map50"] >= need
+            continue
+        need20 = TARGETS["map50_at_20_per_class"]
+        out[f"{cond}_map50>={need20}"] = c["map50"] >= need20
+        for key in ("centre_error_mm", "height_error_mm"):
+            mean = c[key]["mean"]
+            out[f"{cond}_{key}<={TARGETS[key]}"] = mean is not None and mean <= TARGETS[key]
+    out[f"latency_ms<{TARGETS['latency_ms']}"] = entry["all"]["latency_ms"]["mean"] < TARGETS["latency_ms"]
+    out["all_met"] = all(out.values())
+    return out
+
+
+def machine() -> dict:
+    """What the timings were taken on."""
+    import os
+    import platform
+
+    import torch
+
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "opencv": cv2.__version__,
+        "numpy": np.__version__,
+        "load_average": list(os.getloadavg()),
+    }
+
+
+def table(report: Mapping) -> str:
+    """The report as a plain-text table: one row per detector and lighting condition."""
+    head = (
+        f"{'detector':16s} {'train/cls':>9s} {'light':6s} {'mAP50':>6s} {'50-95':>6s} {'centre':>7s} "
+        f"{'height':>7s} {'ms':>6s} {'params':>7s} {'GFLOPs':>7s}  worst classes (AP50)"
+    )
+    lines = [head, "-" * len(head)]
+    for name, r in report["detectors"].items():
+        per = r.get("images_per_class")
+        train = str(per) if per is not None else ("all" if "weights" in r else "none")
+        params = "-" if "params_m" not in r else f"{r['params_m']:.2f}M"
+        flops = "-" if "gflops_640" not in r else f"{r['gflops_640']:.2f}"
+        for cond in ("bright", "dim"):
+            if cond not in r:
+                continue
+            c = r[cond]
+            worst = sorted(c["per_class_ap50"].items(), key=lambda kv: kv[1])[:2]
+            lines.append(
+                f"{name:16s} {train:>9s} {cond:6s} {c['map50']:6.3f} {c['map50_95']:6.3f} "
+                f"{_mm(c['centre_error_mm']['mean'])} {_mm(c['height_error_mm']['mean'])} "
+                f"{c['latency_ms']['mean']:6.1f} {params:>7s} {flops:>7s}  "
+                + ", ".join(f"{k} {v:.3f}" for k, v in worst)
+            )
+        met = r.get("targets", {})
+        missed = [k for k, v in met.items() if k != "all_met" and not v]
+        lines.append(
+            f"{'':16s} targets: {'all met' if met.get('all_met') else 'missed ' + ', '.join(missed)}"
+        )
+    y = report.get("yolov8n", YOLOV8N)
+    lines.append(
+        f"(YOLOv8n: {y['params_m']} M parameters, {y['gflops_640']} GFLOPs at 640; centre, height in mm)"
+    )
+    return "\n".join(lines)
+
+
+def _mm(value: float | None) -> str:
+    return f"{value:7.2f}" if value is not None else f"{'-':>7s}"
 
 
 def model_size(weights: Path) -> dict:
@@ -120,7 +223,10 @@ def model_size(weights: Path) -> dict:
 
     state = torch.load(weights, map_location="cpu", weights_only=False)
     model = Detector(len(state["names"]), width=int(state["width"]), reg_max=int(state["reg_max"]))
+    limit = (state.get("train") or {}).get("limit")
     return {
+        "training_images": limit,
+        "images_per_class": None if limit is None else limit // max(len(state["names"]), 1),
         "params_m": count_parameters(model) / 1e6,
         "input_size": int(state["size"]),
         "gflops_at_input": count_flops(model, int(state["size"])) / 1e9,

@@ -75,50 +75,79 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    import shlex
+
+    import cv2
     import torch
 
     from mlmd.components import ComponentContext
     from mlmd.config import ConfigError, load_cell_config
 
-    from .bench import bench_detector, load_bench_set, model_size
+    from .bench import YOLOV8N, bench_detector, check_targets, load_bench_set, machine, model_size, table
     from .learned.detector import SHIPPED, LearnedDetector
     from .opencv_detector import OpenCVDetector
 
     torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
     cell_path = args.cell or Path(__file__).resolve().parents[2] / "cell_configs" / "sim_cell.yaml"
+    weights = {}
+    for spec in args.weights:
+        label, sep, path = spec.partition("=")
+        if not sep or not label or not path:
+            print(f"mlmd bench detect: --weights expects LABEL=PATH, got {spec!r}", file=sys.stderr)
+            return 2
+        weights[label] = path
+    weights = weights or {"shipped": str(SHIPPED)}
+    for path in (args.data, *weights.values()):
+        if not Path(path).is_file():
+            print(f"mlmd bench detect: no such file: {path}", file=sys.stderr)
+            return 2
     try:
         cell = load_cell_config(cell_path)
     except ConfigError as exc:
         print(f"mlmd bench detect: {exc}", file=sys.stderr)
         return 2
     images = load_bench_set(args.data, cell)
+    if not images:
+        print(f"mlmd bench detect: {args.data}: no images under images/<split>/", file=sys.stderr)
+        return 2
     names = cell.class_names()
-    report: dict = {"data": str(args.data), "images": len(images), "threads": args.threads, "detectors": {}}
+    report: dict = {
+        # the exact command line when run from the console script
+        "command": shlex.join(["mlmd", *sys.argv[1:]]) if Path(sys.argv[0]).name == "mlmd" else None,
+        "machine": machine(),
+        "data": str(args.data),
+        "cell": str(cell_path),
+        "images": len(images),
+        "lighting": {c: sum(1 for i in images if i.lighting == c) for c in ("bright", "dim")},
+        "threads": args.threads,
+        "yolov8n": YOLOV8N,
+        "detectors": {},
+    }
     if not args.skip_opencv:
         d = OpenCVDetector(ComponentContext(cell, {}, Path("."), "opencv"))
         d.configure()
-        report["detectors"]["opencv"] = {"training_images": 0, **bench_detector(d, images, names)}
-    weights = dict(w.split("=", 1) for w in args.weights) if args.weights else {"shipped": str(SHIPPED)}
+        entry = {
+            "training_images": 0,
+            "images_per_class": None,
+            "note": "training-free (catalogue shape templates): the same result stands for 5 and 20 "
+            "images per class",
+            "params_m": 0.0,
+            **bench_detector(d, images, names),
+        }
+        entry["targets"] = check_targets(entry, None)
+        report["detectors"]["opencv"] = entry
     for label, path in weights.items():
         d = LearnedDetector(
             ComponentContext(cell, {"weights": path, "threads": args.threads}, Path("."), "learned")
         )
         d.configure()
         entry = {"weights": path, **model_size(Path(path)), **bench_detector(d, images, names)}
+        entry["targets"] = check_targets(entry, entry["images_per_class"])
         report["detectors"][f"learned:{label}"] = entry
-    text = json.dumps(report, indent=1)
     if args.json:
-        args.json.write_text(text)
-    for name, r in report["detectors"].items():
-        for cond in ("bright", "dim"):
-            if cond in r:
-                c = r[cond]
-                print(
-                    f"{name:22s} {cond:6s} mAP50 {c['map50']:.3f} mAP50-95 {c['map50_95']:.3f} "
-                    f"centre {c['centre_error_mm']['mean'] or float('nan'):.2f} mm "
-                    f"height {c['height_error_mm']['mean'] or float('nan'):.2f} mm "
-                    f"{c['latency_ms']['mean']:.1f} ms/scene"
-                )
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+    print(table(report))
     return 0
 
 
