@@ -47,7 +47,9 @@ stages:
   detector: {use: opencv}
   predictor: {use: grounded}
   planner: {use: drake}
-  backend: {use: drake_sim}
+  # dynamic: the discrete-time Drake simulation (1 ms steps, ~1 s per pick-and-place);
+  # kinematic: playback, ~100 times faster, final poses within 0.3 mm of dynamic's
+  backend: {use: drake_sim, settings: {mode: dynamic}}
 
 jobs:
   confirm_before_execute: false

@@ -73,6 +73,12 @@ def setup(parser: argparse.ArgumentParser) -> None:
             help=f"detector weights, MLM({size[0].upper()})",
         )
     parser.add_argument(
+        "--backend-mode",
+        choices=("dynamic", "kinematic"),
+        default=None,
+        help="drake_sim's mode for every job (default: the cell's; kinematic is ~100x faster)",
+    )
+    parser.add_argument(
         "--prepare",
         action="store_true",
         help="only render the job folders into --out's cache (rendering is most of a first run)",
@@ -128,6 +134,9 @@ def method_cell(base: Path, method: str, args: argparse.Namespace, out: Path):
                 **stages[key],
                 "settings": {**(stages[key].get("settings") or {}), "weights": str(weights)},
             }
+    backend = stages["backend"]
+    if args.backend_mode is not None and backend.get("use") == "drake_sim":
+        backend["settings"] = {**(backend.get("settings") or {}), "mode": args.backend_mode}
     path = out / "cells" / f"{method}.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(data, sort_keys=False))
@@ -350,7 +359,9 @@ def run(args: argparse.Namespace) -> int:
         "command": (
             f"mlmd bench tasks --jobs {args.jobs} --seed {args.seed} --tasks {args.tasks} "
             f"--lighting {args.lighting} --methods {args.methods} --out {args.out}"
+            + (f" --backend-mode {args.backend_mode}" if args.backend_mode else "")
         ),
+        "backend_mode": args.backend_mode or "the cell's",
     }
     from .report import write_chart, write_markdown
 
