@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
-from mlmd_plugins.vcm.model import DividedBlock, TimeSformer, VcmConfig, count_flops, count_parameters
+from mlmd_plugins.vcm.model import (
+    DividedBlock,
+    TimeSformer,
+    VcmConfig,
+    count_flops,
+    count_parameters,
+    with_motion,
+)
 from torch.utils.flop_counter import FlopCounterMode
 
 SMALL = VcmConfig(frames=4, image_size=32, patch=16, dim=32, depth=2, heads=2, dropout=0.0, drop_path=0.0)
@@ -94,7 +102,7 @@ def test_flop_count_covers_torch_counted_matmuls_and_attention():
 
 
 def test_motion_channels_are_frame_differences_built_inside_the_model():
-    cfg = VcmConfig(frames=3, image_size=32, dim=32, depth=1, heads=2, motion=True)
+    cfg = VcmConfig(frames=3, image_size=32, dim=32, depth=1, heads=2, motion="previous", stem="linear")
     model = TimeSformer(cfg).eval()
     assert model.patch_embed.in_channels == 6
     still = torch.randn(1, 1, 3, 32, 32).repeat(1, 3, 1, 1, 1)
@@ -106,8 +114,27 @@ def test_motion_channels_are_frame_differences_built_inside_the_model():
         moving = still.clone()
         moving[:, 2] += torch.randn(3, 32, 32)
         assert not torch.allclose(model(moving), before, atol=1e-4)
-    plain = VcmConfig(frames=3, image_size=32, dim=32, depth=1, heads=2, motion=False)
+    plain = VcmConfig(frames=3, image_size=32, dim=32, depth=1, heads=2, motion="none", stem="linear")
     assert count_flops(cfg) > count_flops(plain)
+
+
+def test_ends_channels_are_differences_to_the_first_and_last_frame():
+    video = torch.randn(2, 4, 3, 8, 8)
+    x = with_motion(video, "ends")
+    assert x.shape == (2, 4, 9, 8, 8)
+    assert torch.equal(x[:, :, :3], video)
+    assert torch.allclose(x[:, 2, 3:6], video[:, 2] - video[:, 0])  # what has moved so far
+    assert torch.allclose(x[:, 1, 6:9], video[:, 1] - video[:, -1])  # what is still to move
+    both = with_motion(video, "both")
+    assert both.shape[2] == 12 and torch.allclose(both[:, 2, 3:6], video[:, 2] - video[:, 1])
+    assert VcmConfig(motion="both").in_channels == 12
+
+
+def test_a_config_names_its_motion_kind_and_old_weights_still_load():
+    with pytest.raises(ValueError, match="motion must be one of"):
+        VcmConfig(motion="sideways")
+    assert VcmConfig.from_dict({"motion": True}).motion == "previous"  # weights written before kinds
+    assert VcmConfig.from_dict({"motion": False}).motion == "none"
 
 
 def test_conv_stem_gives_the_same_token_grid_and_is_counted():

@@ -83,12 +83,45 @@ def test_cached_clip_is_decoded_once(toy, tmp_path):
 def test_augmentations_keep_shape_and_dim_the_light():
     rng = np.random.default_rng(0)
     clip = np.random.default_rng(1).integers(60, 200, (8, 32, 32, 3)).astype(np.uint8)
-    aug = Augment(exposure=(0.3, 0.3), contrast=(1.0, 1.0), gamma=(1.0, 1.0), noise=(0.0, 0.0))
+    aug = Augment(
+        exposure=(0.3, 0.3),
+        contrast=(1.0, 1.0),
+        gamma=(1.0, 1.0),
+        noise=(0.0, 0.0),
+        brightness=(0, 0),
+        gain=(1, 1),
+    )
     out = augment_frames(clip, rng, aug)
     assert out.shape == clip.shape and out.dtype == np.uint8
-    assert out.mean() < 0.45 * clip.mean()
+    assert 0.25 * clip.mean() < out.mean() < 0.35 * clip.mean()  # exposure 0.3: a dim room
     idx = train_indices(32, 8, rng, Augment())
     assert idx.shape == (8,) and (np.diff(idx) >= 0).all() and idx.max() < 32
+
+
+def test_geometric_augmentation_turns_and_mirrors_the_whole_clip_alike():
+    clip = np.zeros((3, 16, 16, 3), np.uint8)
+    clip[:, 2, 12] = 200  # a mark near the top right corner, in every frame
+    photometric_off = {
+        "exposure": (1, 1),
+        "contrast": (1, 1),
+        "gamma": (1, 1),
+        "gain": (1, 1),
+        "noise": (0, 0),
+    }
+    aug = Augment(crop_scale=(1.0, 1.0), brightness=(0.0, 0.0), **photometric_off)
+    corners = set()
+    for seed in range(40):
+        out = augment_frames(clip, np.random.default_rng(seed), aug)
+        spots = [tuple(np.argwhere(out[i, :, :, 0] > 100)[0]) for i in range(3)]
+        assert spots[0] == spots[1] == spots[2]  # one transform for the whole clip
+        corners.add(spots[0])
+    assert len(corners) == 8  # four quarter turns, each mirrored or not
+    fixed = augment_frames(
+        clip,
+        np.random.default_rng(0),
+        Augment(flip=False, rotate=False, **photometric_off, crop_scale=(1.0, 1.0), brightness=(0.0, 0.0)),
+    )
+    assert fixed[0, 2, 12, 0] > 100
 
 
 def test_learning_rate_warms_up_then_decays_by_cosine():
@@ -176,9 +209,21 @@ def test_every_model_option_of_the_command_reaches_the_settings():
 
     parser = argparse.ArgumentParser()
     setup_train(parser)
-    argv = ["data", "--out", "o", "--stem", "conv", "--no-motion", "--dropout", "0.2", "--drop-path", "0.3"]
+    argv = [
+        "data",
+        "--out",
+        "o",
+        "--stem",
+        "linear",
+        "--motion",
+        "none",
+        "--dropout",
+        "0.2",
+        "--drop-path",
+        "0.3",
+    ]
     s = settings_from_args(parser.parse_args([*argv, "--dim", "64", "--heads", "2", "--frames", "6"]))
-    assert (s.model.stem, s.model.motion, s.model.dropout, s.model.drop_path) == ("conv", False, 0.2, 0.3)
+    assert (s.model.stem, s.model.motion, s.model.dropout, s.model.drop_path) == ("linear", "none", 0.2, 0.3)
     assert (s.model.dim, s.model.heads, s.model.frames) == (64, 2, 6)
     defaults = settings_from_args(parser.parse_args(["data", "--out", "o"]))
     assert defaults == TrainSettings()  # the command's defaults are the library's

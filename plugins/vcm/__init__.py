@@ -42,7 +42,7 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-fraction", type=float, default=0.2)
     parser.add_argument("--epochs", type=int, default=60)
     parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--lr", type=float, default=3e-4)
     parser.add_argument("--warmup-epochs", type=int, default=3)
     parser.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement")
     parser.add_argument("--frames", type=int, default=8)
@@ -52,8 +52,13 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heads", type=int, default=4)
     parser.add_argument("--dropout", type=float, default=0.0)
     parser.add_argument("--drop-path", type=float, default=0.05)
-    parser.add_argument("--no-motion", action="store_true", help="RGB only, no frame-difference channels")
-    parser.add_argument("--stem", choices=("linear", "conv"), default="linear", help="patch embedding")
+    parser.add_argument(
+        "--motion",
+        choices=("both", "ends", "previous", "none"),  # model.MOTION_KINDS, without importing torch
+        default="both",
+        help="difference channels: to the previous frame, to the clip's ends, both, or none",
+    )
+    parser.add_argument("--stem", choices=("linear", "conv"), default="conv", help="patch embedding")
     parser.add_argument("--normalisation", choices=("clip", "fixed"), default="clip")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -79,7 +84,7 @@ def settings_from_args(args: argparse.Namespace):
         heads=args.heads,
         dropout=args.dropout,
         drop_path=args.drop_path,
-        motion=not args.no_motion,
+        motion=args.motion,
         stem=args.stem,
     )
     return TrainSettings(

@@ -173,6 +173,9 @@ class Augment:
     speed: tuple[float, float] = (0.85, 1.18)  # time warp exponent: slower/faster starts
     crop_scale: tuple[float, float] = (0.9, 1.0)  # side of the random crop, of the frame
     flip: bool = True
+    #: quarter turns too: the camera looks straight down, so a demo turned by 90 degrees is
+    #: the same task done from another side of the table (eight views of every video)
+    rotate: bool = True
     exposure: tuple[float, float] = (0.35, 1.2)  # overall level: a dim room
     contrast: tuple[float, float] = (0.6, 1.25)
     brightness: tuple[float, float] = (-0.08, 0.08)
@@ -202,11 +205,13 @@ def augment_frames(clip: np.ndarray, rng: np.random.Generator, aug: Augment) -> 
     side = max(8, round(s * rng.uniform(*aug.crop_scale)))
     y0, x0 = rng.integers(0, s - side + 1), rng.integers(0, s - side + 1)
     flip = aug.flip and rng.random() < 0.5
+    turns = int(rng.integers(4)) if aug.rotate else 0
     out = np.empty_like(clip)
     for i in range(t):
         crop = clip[i, y0 : y0 + side, x0 : x0 + side]
         if side != s:
             crop = cv2.resize(crop, (s, s), interpolation=cv2.INTER_LINEAR)
+        crop = np.rot90(crop, turns)
         out[i] = crop[:, ::-1] if flip else crop
     x = out.astype(np.float32) / 255.0
     x = x ** rng.uniform(*aug.gamma)

@@ -21,6 +21,20 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+#: the difference channels a model may take, and how many difference images each adds
+MOTION_KINDS = {"none": 0, "previous": 1, "ends": 2, "both": 3}
+
+
+def with_motion(video: torch.Tensor, motion: str) -> torch.Tensor:
+    """RGB clips (B, T, 3, H, W) with their difference channels stacked on (dim 2)."""
+    parts = [video]
+    if motion in ("previous", "both"):
+        diff = video[:, 1:] - video[:, :-1]
+        parts.append(torch.cat([torch.zeros_like(video[:, :1]), diff], dim=1))
+    if motion in ("ends", "both"):
+        parts += [video - video[:, :1], video - video[:, -1:]]
+    return torch.cat(parts, dim=2) if len(parts) > 1 else video
+
 
 @dataclass(frozen=True)
 class VcmConfig:
@@ -36,17 +50,28 @@ class VcmConfig:
     mlp_ratio: float = 4.0
     dropout: float = 0.0  # tiny datasets underfit on a CPU budget before they overfit
     drop_path: float = 0.05
-    #: also feed each frame's difference to the previous sampled frame (3 more input
-    #: channels): the hand and the moved objects stand out from the static table
-    motion: bool = True
+    #: difference channels stacked onto each frame's RGB (3 more per kind): ``previous``,
+    #: to the previous sampled frame (the hand and what it carries); ``ends``, to the clip's
+    #: first and last frames (what has moved so far, and what is still to move: the scene
+    #: before the hand enters and after it leaves); ``both``; or ``none``
+    motion: str = "both"
     #: how a 16x16 patch becomes a token: ``linear`` (ViT's single projection, as in
     #: TimeSformer) or ``conv`` (a stride-2 3x3 convolution stack to the same grid, after
     #: Xiao et al. 2021, "Early convolutions help transformers see better")
-    stem: str = "linear"
+    stem: str = "conv"
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTION_KINDS:
+            raise ValueError(f"motion must be one of {', '.join(MOTION_KINDS)}, got {self.motion!r}")
+
+    @property
+    def motion_kinds(self) -> int:
+        """How many difference images are stacked onto each frame."""
+        return MOTION_KINDS[self.motion]
 
     @property
     def in_channels(self) -> int:
-        return 6 if self.motion else 3
+        return 3 * (1 + self.motion_kinds)
 
     @property
     def grid(self) -> int:
@@ -58,6 +83,8 @@ class VcmConfig:
     @staticmethod
     def from_dict(data: dict) -> VcmConfig:
         known = {k: data[k] for k in VcmConfig.__dataclass_fields__ if k in data}
+        if isinstance(known.get("motion"), bool):  # weights from before the motion kinds
+            known["motion"] = "previous" if known["motion"] else "none"
         return VcmConfig(**known)
 
 
@@ -169,8 +196,8 @@ def make_stem(cfg: VcmConfig) -> nn.Module:
 class TimeSformer(nn.Module):
     """Video (B, T, 3, H, W) float -> class logits (B, num_classes).
 
-    With ``cfg.motion`` the frame differences are stacked onto the RGB channels here,
-    so callers always pass plain RGB clips."""
+    The difference channels of ``cfg.motion`` are stacked onto the RGB channels here, so
+    callers always pass plain RGB clips."""
 
     def __init__(self, cfg: VcmConfig) -> None:
         super().__init__()
@@ -219,9 +246,7 @@ class TimeSformer(nn.Module):
         return te.transpose(1, 2)
 
     def forward(self, video: torch.Tensor) -> torch.Tensor:
-        if self.cfg.motion:
-            diff = video[:, 1:] - video[:, :-1]
-            video = torch.cat([video, torch.cat([torch.zeros_like(video[:, :1]), diff], dim=1)], dim=2)
+        video = with_motion(video, self.cfg.motion)
         b, t, c, h, w = video.shape
         p = self.cfg.patch
         if h % p or w % p:
@@ -267,8 +292,7 @@ def count_flops(cfg: VcmConfig, frames: int | None = None, image_size: int | Non
             flops += t * out_side * out_side * b * (2 * a * 9 + 4)  # conv, then BN and ReLU
     else:
         flops = 2 * tokens * (cfg.in_channels * cfg.patch * cfg.patch) * d + tokens * d  # patch conv + bias
-    if cfg.motion:
-        flops += t * 3 * side * side  # the frame differences
+    flops += cfg.motion_kinds * t * 3 * side * side  # the frame differences
     flops += 2 * tokens * d  # space and time embedding adds
 
     def attention(groups: int, length: int) -> int:

@@ -55,7 +55,7 @@ class TrainSettings:
     model: VcmConfig = field(default_factory=VcmConfig)
     epochs: int = 60
     batch_size: int = 8
-    lr: float = 1e-3  # the paper's 5e-4 was for batch 32 on a V100; a small model takes more
+    lr: float = 3e-4  # the paper's 5e-4 was for batch 32; 1e-3 stalled the conv stem at chance
     weight_decay: float = 0.05
     warmup_epochs: int = 3
     label_smoothing: float = 0.1
