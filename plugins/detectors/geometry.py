@@ -188,6 +188,9 @@ def segment(heights: np.ndarray, capture: SceneCapture, table_z: float, settings
     min_cells = settings.min_area / (res * res)
     order = np.argsort(pixel_label, kind="stable")
     bounds = np.searchsorted(pixel_label[order], np.arange(n + 1))
+    # what a pixel spans on the table (m), for the sizes of faces found in the image
+    k = capture.intrinsics
+    pitch = max(float(capture.camera_pose.position[2]) - table_z, 0.05) / max(k.fx, k.fy)
     regions = []
     for label in range(1, n):
         if stats[label, cv2.CC_STAT_AREA] < min_cells:
@@ -195,23 +198,25 @@ def segment(heights: np.ndarray, capture: SceneCapture, table_z: float, settings
         idx = order[bounds[label] : bounds[label + 1]]
         if len(idx) < 8:
             continue
-        regions.extend(_split_faces(rows[idx], cols[idx], heights[rows[idx], cols[idx]], settings))
+        regions.extend(_split_faces(rows[idx], cols[idx], heights[rows[idx], cols[idx]], pitch, settings))
     return regions
 
 
-def _split_faces(rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, settings: Settings) -> list[Region]:
+def _split_faces(
+    rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, pitch: float, settings: Settings
+) -> list[Region]:
     """One footprint component as one region per top face: an object pushed against a
     taller one (a letter against a container's wall) has no gap to it in the top view,
-    but its own flat top face well below the other's. Sides are ramps, too thin at any
-    one height to hold a face-sized flat patch."""
+    but its own flat top face well below the other's. Sides are ramps or terraces, too
+    thin or too long at any one height to be an object's face. ``pitch``: what a pixel
+    spans on the table (m)."""
     regions = []
     for _ in range(4):  # at most a few objects lean on one another
         top = _top_plateau(hs, settings.top_tolerance)
         low = hs < top - 2 * settings.top_tolerance
-        face = _flat_patch(rows[low], cols[low], hs[low], settings) if low.sum() >= _MIN_FACE_PX else None
-        if face is None:
+        part = _flat_patch(rows, cols, hs, low, pitch, settings)
+        if part is None:
             break
-        part = np.flatnonzero(low)[face]
         top_part = _top_plateau(hs[part], settings.top_tolerance)
         regions.append(Region(rows[part], cols[part], hs[part], top_part))
         keep = np.ones(len(hs), bool)
@@ -221,23 +226,38 @@ def _split_faces(rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, settings: S
     return regions
 
 
-_MIN_FACE_PX = 150  # image pixels of the smallest top face worth splitting off (about 150 mm^2)
-_MIN_FACE_WIDTH_PX = 15  # and its narrowest width (the smallest catalogue object is 30 mm across)
+# What an object's top face split off another object's footprint must be like: the
+# catalogue's dragged objects are 30-40 mm across and fill half their hull or more; a
+# terrace of a wall's side is a strip, straight or bent round a corner.
+_FACE_AREA = 150e-6  # m^2, at least
+_FACE_WIDTH = (0.015, 0.06)  # m, the narrow and the long side of its rectangle
+_FACE_SOLIDITY = 0.4  # its area over its hull's, at least (a letter's is about 0.7)
+_FACE_HIGHER_EDGE = 0.3  # of the ground round it higher than it, at most (a step: about 0.4)
 
 
-def _flat_patch(rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, settings: Settings) -> np.ndarray | None:
-    """Which of these pixels form the largest flat patch of at least :data:`_MIN_FACE_PX`
-    pixels around their most common height, with the pixels next to it (its edges); None
-    when there is none. Indexes into the inputs."""
-    # half the top tolerance: about 2.5 sigma of depth noise, a strip of a pixel or two
-    # across a steep side
-    tol = settings.top_tolerance / 2
-    bins = np.floor(hs / tol).astype(np.int64)
+def _flat_patch(
+    rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, low: np.ndarray, pitch: float, settings: Settings
+) -> np.ndarray | None:
+    """Which pixels of a region form the largest flat patch around the most common height
+    of its ``low`` pixels that is an object's face, with the pixels next to it (its
+    edges); None when there is none. Indexes into the inputs.
+
+    A face is an object's size and shape, and the top of something: what lies round it
+    is lower, but where it touches the taller object. A step of a side (a terrace of a
+    rendered wall, the middle of a drawn prism's side) has higher ground along half its
+    edge.
+    """
+    min_px = _FACE_AREA / pitch**2
+    if low.sum() < min_px:
+        return None
+    tol = settings.top_tolerance
+    bins = np.floor(hs[low] / tol).astype(np.int64)
     values, counts = np.unique(bins, return_counts=True)
     mode = (values[np.argmax(counts)] + 0.5) * tol
-    near = np.abs(hs - mode) <= tol
-    r0, c0 = rows.min(), cols.min()
-    mask = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), np.uint8)
+    near = low & (np.abs(hs - mode) <= tol)
+    r0, c0 = rows.min() - 6, cols.min() - 6  # room for the ring round a face at the edge
+    shape = (rows.max() - r0 + 7, cols.max() - c0 + 7)
+    mask = np.zeros(shape, np.uint8)
     mask[rows[near] - r0, cols[near] - c0] = 1
     # a 5x5 opening removes strips of a side's ramp that happen to lie at this height
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
@@ -245,15 +265,23 @@ def _flat_patch(rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, settings: Se
     if n < 2:
         return None
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    if stats[best, cv2.CC_STAT_AREA] < _MIN_FACE_PX:
+    area = float(stats[best, cv2.CC_STAT_AREA])
+    if area < min_px:
         return None
     patch = (labels == best).astype(np.uint8)
-    # a face is as wide as an object; a long strip is a terrace of a side (a rendered or
-    # stepped wall)
-    (_, _), (w, h), _ = cv2.minAreaRect(cv2.findNonZero(patch))
-    if min(w, h) < _MIN_FACE_WIDTH_PX:
+    points = cv2.findNonZero(patch)
+    (_, _), (w, h), _ = cv2.minAreaRect(points)
+    narrow, long = min(w, h) * pitch, max(w, h) * pitch
+    hull_area = max(cv2.contourArea(cv2.convexHull(points)), 1.0)
+    if narrow < _FACE_WIDTH[0] or long > _FACE_WIDTH[1] or area < _FACE_SOLIDITY * hull_area:
         return None
     grown = cv2.dilate(patch, np.ones((5, 5), np.uint8))
+    heights = np.full(shape, np.nan, np.float32)
+    heights[rows - r0, cols - c0] = hs
+    # the ground round it: pixels of the region, or lower ones that are not (the floor)
+    ring = (cv2.dilate(grown, np.ones((5, 5), np.uint8)) > 0) & (grown == 0)
+    if float(np.mean(np.nan_to_num(heights[ring], nan=0.0) > mode + tol)) > _FACE_HIGHER_EDGE:
+        return None
     return np.flatnonzero(grown[rows - r0, cols - c0] > 0)
 
 
