@@ -93,3 +93,16 @@ def test_touching_objects_of_one_height_on_the_table_stay_two_when_apart_by_a_ga
     ]
     scene = detector().detect(draw_scene(prisms, seed=1, light=light))
     assert sorted(o.class_name for o in scene.objects) == ["hexagon", "square"]
+
+
+def test_touching_objects_of_one_height_are_told_apart_by_their_top_faces() -> None:
+    # the pentagon's flat side (apothem 15.4 mm) against the round (radius 17 mm)
+    prisms = [
+        Prism("round", 0.40, 0.0, colour=(230, 120, 30)),
+        Prism("pentagon", 0.40, 0.017 + 0.0154, colour=(30, 60, 200)),
+    ]
+    scene = detector().detect(draw_scene(prisms, seed=2))
+    assert sorted(o.class_name for o in scene.objects) == ["pentagon", "round"]
+    for prism in prisms:
+        obj = match(scene, prism)
+        assert math.hypot(obj.position[0] - prism.x, obj.position[1] - prism.y) < 0.002

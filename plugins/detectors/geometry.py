@@ -12,7 +12,8 @@
   a few millimetres apart stay apart. Each grid component is one footprint; its pixels
   in the image are found again through the grid. A footprint holding a second flat top
   face well below its highest (a letter pushed against a container's wall) is split in
-  two by height.
+  two by height; one holding two top faces of one height (two objects that touch) by
+  which face each pixel is nearest.
 * Each object's top face is the plateau of its highest pixels. It is a plane, so the
   image of it maps to the plane ``z = table + H_o`` by a homography, which gives its
   outline in metres: centre, footprint size, yaw and the mask the shape classifier reads.
@@ -222,8 +223,51 @@ def _split_faces(
         keep = np.ones(len(hs), bool)
         keep[part] = False
         rows, cols, hs = rows[keep], cols[keep], hs[keep]
-    regions.append(Region(rows, cols, hs, _top_plateau(hs, settings.top_tolerance)))
+    for part in _apart_tops(rows, cols, hs, pitch, settings):
+        regions.append(
+            Region(rows[part], cols[part], hs[part], _top_plateau(hs[part], settings.top_tolerance))
+        )
     return regions
+
+
+def _apart_tops(
+    rows: np.ndarray, cols: np.ndarray, hs: np.ndarray, pitch: float, settings: Settings
+) -> list[np.ndarray]:
+    """The region's pixels by top face: two objects of one height that touch share a
+    footprint but not a top face. Each face-sized piece of the top plateau takes the
+    pixels nearest to it; one piece (the usual case) takes them all."""
+    everything = [np.arange(len(hs))]
+    top = _top_plateau(hs, settings.top_tolerance)
+    r0, c0 = rows.min(), cols.min()
+    mask = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), np.uint8)
+    high = hs >= top - settings.top_tolerance
+    mask[rows[high] - r0, cols[high] - c0] = 1
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    faces = [i for i in range(1, n) if _is_face(labels == i, float(stats[i, cv2.CC_STAT_AREA]), pitch)]
+    if len(faces) < 2:
+        return everything
+    dist = np.stack(
+        [cv2.distanceTransform((labels != i).astype(np.uint8), cv2.DIST_L2, 3) for i in faces], axis=0
+    )
+    owner = np.argmin(dist[:, rows - r0, cols - c0], axis=0)
+    return [np.flatnonzero(owner == j) for j in range(len(faces))]
+
+
+def _is_face(patch: np.ndarray, area: float, pitch: float) -> bool:
+    """Whether a patch of pixels (boolean image, ``area`` of them) is the size and shape
+    of an object's top face (:data:`_FACE_AREA`, :data:`_FACE_WIDTH`,
+    :data:`_FACE_SOLIDITY`)."""
+    if area < _FACE_AREA / pitch**2:
+        return False
+    points = cv2.findNonZero(patch.astype(np.uint8))
+    (_, _), (w, h), _ = cv2.minAreaRect(points)
+    hull_area = max(cv2.contourArea(cv2.convexHull(points)), 1.0)
+    return (
+        min(w, h) * pitch >= _FACE_WIDTH[0]
+        and max(w, h) * pitch <= _FACE_WIDTH[1]
+        and (area >= _FACE_SOLIDITY * hull_area)
+    )
 
 
 # What an object's top face split off another object's footprint must be like: the
@@ -247,8 +291,7 @@ def _flat_patch(
     rendered wall, the middle of a drawn prism's side) has higher ground along half its
     edge.
     """
-    min_px = _FACE_AREA / pitch**2
-    if low.sum() < min_px:
+    if low.sum() < _FACE_AREA / pitch**2:
         return None
     tol = settings.top_tolerance
     bins = np.floor(hs[low] / tol).astype(np.int64)
@@ -265,15 +308,8 @@ def _flat_patch(
     if n < 2:
         return None
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    area = float(stats[best, cv2.CC_STAT_AREA])
-    if area < min_px:
-        return None
     patch = (labels == best).astype(np.uint8)
-    points = cv2.findNonZero(patch)
-    (_, _), (w, h), _ = cv2.minAreaRect(points)
-    narrow, long = min(w, h) * pitch, max(w, h) * pitch
-    hull_area = max(cv2.contourArea(cv2.convexHull(points)), 1.0)
-    if narrow < _FACE_WIDTH[0] or long > _FACE_WIDTH[1] or area < _FACE_SOLIDITY * hull_area:
+    if not _is_face(patch > 0, float(stats[best, cv2.CC_STAT_AREA]), pitch):
         return None
     grown = cv2.dilate(patch, np.ones((5, 5), np.uint8))
     heights = np.full(shape, np.nan, np.float32)
