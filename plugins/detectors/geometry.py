@@ -118,12 +118,17 @@ def fill_edge_holes(heights: np.ndarray, min_valid: int = 4, rgb: np.ndarray | N
     enough = valid.sum(axis=1) >= min_valid
     rows, cols, neigh, valid = rows[enough], cols[enough], neigh[enough], valid[enough]
     if rgb is not None:
-        colour = np.pad(rgb.astype(np.int32), ((1, 1), (1, 1), (0, 0)), mode="edge")
-        own = colour[rows + 1, cols + 1]
+        h, w = heights.shape
+        own = rgb[rows, cols].astype(np.int16)
+        # (neighbours off the image are invalid anyway: clipping only keeps indexes legal)
         diff = np.stack(
-            [np.abs(colour[rows + 1 + dy, cols + 1 + dx] - own).sum(axis=1) for dy, dx in _NEIGHBOURS], axis=1
+            [
+                np.abs(rgb[np.clip(rows + dy, 0, h - 1), np.clip(cols + dx, 0, w - 1)] - own).sum(axis=1)
+                for dy, dx in _NEIGHBOURS
+            ],
+            axis=1,
         )
-        pick = np.argmin(np.where(valid, diff, np.iinfo(np.int32).max), axis=1)  # valid ones only
+        pick = np.argmin(np.where(valid, diff, np.iinfo(np.int64).max), axis=1)  # valid ones only
         heights[rows, cols] = neigh[np.arange(len(neigh)), pick]
         return heights
     neigh.sort(axis=1)  # NaNs sort to the end: the upper median is the middle valid one
