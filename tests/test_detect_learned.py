@@ -169,3 +169,22 @@ def test_shipped_weights_match_their_manifest() -> None:
     model = Detector(len(state["names"]), width=state["width"])
     assert count_parameters(model) == entry["parameters"]
     assert "mlmd train detector" in entry["command"]
+
+
+def test_fusing_batch_norms_keeps_the_outputs() -> None:
+    torch.manual_seed(0)
+    model = Detector(3, width=8)
+    for m in model.modules():  # batch norms with statistics of their own, not the identity
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+    model.eval()
+    x = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        before = model(x)
+        fused = model.fuse()
+        after = fused(x)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    for (box_a, cls_a), (box_b, cls_b) in zip(before, after, strict=True):
+        assert torch.allclose(box_a, box_b, atol=1e-4) and torch.allclose(cls_a, cls_b, atol=1e-4)

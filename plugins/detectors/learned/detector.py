@@ -71,7 +71,7 @@ class LearnedDetector(Component):
             )
         model = Detector(len(names), width=int(state["width"]), reg_max=int(state["reg_max"]))
         model.load_state_dict({k: v.float() for k, v in state["model"].items()})
-        model.eval()
+        model.fuse()
         torch.set_num_threads(self.threads)
         self.model, self.names, self.size = model, names, int(state["size"])
 

@@ -26,6 +26,25 @@ class ConvBN(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.act(self.bn(self.conv(x)))
 
+    @torch.no_grad()
+    def fuse(self) -> None:
+        """Fold the batch norm's running statistics into the convolution (inference only:
+        the same outputs for one pass less over every feature map)."""
+        if isinstance(self.bn, nn.Identity):
+            return
+        scale = self.bn.weight / torch.sqrt(self.bn.running_var + self.bn.eps)
+        conv = nn.Conv2d(
+            self.conv.in_channels,
+            self.conv.out_channels,
+            self.conv.kernel_size,
+            self.conv.stride,
+            self.conv.padding,
+            bias=True,
+        )
+        conv.weight.copy_(self.conv.weight * scale[:, None, None, None])
+        conv.bias.copy_(self.bn.bias - self.bn.running_mean * scale)
+        self.conv, self.bn = conv, nn.Identity()
+
 
 class Bottleneck(nn.Module):
     def __init__(self, c: int) -> None:
@@ -103,6 +122,14 @@ class Detector(nn.Module):
         for h in self.heads:
             nn.init.constant_(h.cls[-1].bias, -4.6)
             nn.init.constant_(h.box[-1].bias, 1.0)
+
+    def fuse(self) -> Detector:
+        """Fold every batch norm into its convolution, for inference (returns ``self``)."""
+        self.eval()
+        for m in self.modules():
+            if isinstance(m, ConvBN):
+                m.fuse()
+        return self
 
     def forward(self, x: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
         p3 = self.down3(self.stem(x))
