@@ -106,6 +106,10 @@ class TaskTemplate(Protocol):
     ``fill`` builds the prompt from the detected scene and the observed demo (raising
     ``StageError`` when it cannot be filled, ``NeedsOperator`` when it is ambiguous);
     ``goal_reached`` decides success from the final object poses.
+
+    Optional attribute ``reads_pauses`` (default True): False says that ``fill`` reads only
+    the demo's START and END key frames, so the runner skips detecting the PAUSE frames
+    (each one is a detector call, the largest share of DETECT). Predictors may say the same.
     """
 
     task: int

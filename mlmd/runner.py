@@ -32,6 +32,7 @@ from mlmd.model import (
     Demo,
     JobRequest,
     KeyFrame,
+    KeyFrameKind,
     ObservedDemo,
     SceneCapture,
     TaskLabel,
@@ -57,8 +58,9 @@ STAGE_KINDS: Mapping[State, tuple[str, ...]] = {
 OBSERVED = "OBSERVED"
 
 
-def observe_demo(demo: Demo, detector: Any, capture: SceneCapture) -> ObservedDemo:
-    """Find the demo's key frames and detect objects in each, through the cell camera.
+def observe_demo(demo: Demo, detector: Any, capture: SceneCapture, pauses: bool = True) -> ObservedDemo:
+    """Find the demo's key frames and detect objects in each, through the cell camera;
+    with ``pauses`` False only START and END are kept (nothing downstream reads the rest).
 
     Demo frames carry no depth: they are handed to the detector with an all-zero depth
     image, so their objects are located on the table plane.
@@ -74,6 +76,8 @@ def observe_demo(demo: Demo, detector: Any, capture: SceneCapture) -> ObservedDe
     no_depth = np.zeros((k.height, k.width), np.uint16)
     frames = []
     for moment in find_key_frames(demo.video):
+        if not pauses and moment.kind == KeyFrameKind.PAUSE:
+            continue
         view = SceneCapture(moment.rgb, no_depth, k, capture.camera_pose, capture.captured_at)
         frames.append(
             KeyFrame(moment.index, moment.time_s, moment.kind, moment.rgb, detector.detect(view).objects)
@@ -296,13 +300,21 @@ class JobRunner:
         detector = self.component("detector")
         scene = detector.detect(capture)
         demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
-        observed = observe_demo(demo, detector, capture)
+        observed = observe_demo(demo, detector, capture, self._pauses_read(job))
         self.store.save_stage(job.job_id, OBSERVED, observed)
         self.store.save_stage(job.job_id, State.DETECT, scene)
         names = ", ".join(o.class_name for o in scene.objects) or "nothing"
         frames = len(observed.key_frames)
         data = {"objects": len(scene.objects), "key_frames": frames}
         return StepResult(Outcome.OK, f"{len(scene.objects)} objects: {names}; {frames} key frames", data)
+
+    def _pauses_read(self, job: JobRequest) -> bool:
+        """Whether the job's task template or the predictor reads the demo's PAUSE frames
+        (unless both say they do not, they are detected)."""
+        label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)
+        template = self.plugins.task_templates().get(label.task)
+        readers = (template, self.components.get("predictor"))
+        return any(getattr(r, "reads_pauses", True) for r in readers if r is not None)
 
     def _prompt(self, job: JobRequest) -> StepResult:
         label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)

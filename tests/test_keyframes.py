@@ -58,3 +58,49 @@ def test_still_runs() -> None:
     motion = np.array([0, 0.1, 0.1, 5, 5, 0.1, 0.1, 0.1, 5, 0.1])
     assert still_runs(motion, 1.0, 2) == [(0, 3), (5, 8)]
     assert still_runs(motion, 1.0, 1) == [(0, 3), (5, 8), (9, 10)]
+
+
+class _CountingDetector:
+    """Finds nothing, and counts the frames it was shown."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def detect(self, capture):
+        from mlmd.model import DetectedScene
+
+        self.calls += 1
+        return DetectedScene(capture, ())
+
+
+@pytest.mark.parametrize("pauses", [True, False])
+def test_pause_frames_are_detected_only_when_something_reads_them(tmp_path: Path, pauses: bool) -> None:
+    from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
+    from mlmd.runner import observe_demo
+
+    script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
+    video = _video(tmp_path / "demo.avi", 20.0, script)
+    k = CameraIntrinsics(160, 160, 150.0, 150.0, 80.0, 80.0)
+    capture = SceneCapture(
+        np.zeros((160, 160, 3), np.uint8), np.zeros((160, 160), np.uint16), k, Pose((0.0, 0.0, 0.5))
+    )
+    detector = _CountingDetector()
+    decoded = decode(video)
+    observed = observe_demo(
+        Demo(video, decoded.fps, decoded.frame_count, 160, 160), detector, capture, pauses
+    )
+    kinds = [f.kind for f in observed.key_frames]
+    if pauses:
+        assert kinds == [KeyFrameKind.START, KeyFrameKind.PAUSE, KeyFrameKind.END] and detector.calls == 3
+    else:
+        assert kinds == [KeyFrameKind.START, KeyFrameKind.END] and detector.calls == 2
+
+
+def test_only_the_tasks_that_read_pauses_say_so() -> None:
+    from mlmd_plugins.predictors.grounded import GroundedPredictor
+    from mlmd_plugins.predictors.vima import VimaOneShot
+    from mlmd_plugins.tasks.templates import ALL_TASKS
+
+    reading = {t.task for t in ALL_TASKS if t.reads_pauses}
+    assert reading == {4, 6}  # follow motion's positions and pick-in-order's stops
+    assert not GroundedPredictor.reads_pauses and not VimaOneShot.reads_pauses

@@ -147,6 +147,7 @@ class GroundedPredictor(Component):
     """Implements :class:`mlmd.components.ActionPredictor` by grounding the prompt."""
 
     name = "grounded"
+    reads_pauses = False  # the prompt carries what the pauses showed; the demo's START and END do the rest
 
     def __init__(self, context: ComponentContext) -> None:
         self.table_z = float(context.cell.table.height)

@@ -69,6 +69,7 @@ class VimaOneShot(Component):
     """Implements :class:`mlmd.components.ActionPredictor` as the paper's baseline."""
 
     name = "vima_oneshot"
+    reads_pauses = False  # the prompt carries what the pauses showed; the demo's START and END do the rest
 
     def __init__(self, context: ComponentContext) -> None:
         if context.settings:

@@ -90,6 +90,8 @@ class TaskTemplate:
     video_type: str
     template: str
     name: str
+    #: fill reads only the demo's START and END (the runner then skips the PAUSE frames)
+    reads_pauses = False
 
     def goal_reached(self, prompt: Prompt, scene: DetectedScene, report: ExecutionReport) -> bool:
         raise NotImplementedError
@@ -190,6 +192,7 @@ class FollowMotion(TaskTemplate):
     """Task 4: move the dragged object through every demonstrated position, in order."""
 
     task, video_type, name = 4, "follow_motion", "follow motion"
+    reads_pauses = True  # every demonstrated position is a pause
     template = "Follow the motion of {dragged object}, {scene images}."
 
     def positions(self, observed: ObservedDemo) -> tuple[DetectedObject, list[KeyFrame]]:
@@ -288,6 +291,7 @@ class PickInOrderRestore(TaskTemplate):
     """Task 6: into one container, then another, finally back into its initial container."""
 
     task, video_type, name = 6, "pick_in_order_restore", "pick in order then restore"
+    reads_pauses = True  # the stops are pauses
     template = (
         "Put the {dragged object} into {base object}, then {base object}, "
         "finally restore it into its initial container."
