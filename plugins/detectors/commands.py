@@ -67,7 +67,7 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="LABEL=PATH",
-        help="learned weights to bench, e.g. n5=run5/best.pt (repeatable; default: the shipped ones)",
+        help="learned weights to bench, e.g. n5=run5/best.pt (repeatable; default: every shipped file)",
     )
     parser.add_argument("--skip-opencv", action="store_true")
     parser.add_argument("--threads", type=int, default=2)
@@ -97,7 +97,7 @@ def run_bench(args: argparse.Namespace) -> int:
             print(f"mlmd bench detect: --weights expects LABEL=PATH, got {spec!r}", file=sys.stderr)
             return 2
         weights[label] = path
-    weights = weights or {"shipped": str(SHIPPED)}
+    weights = weights or _shipped(SHIPPED.parent)
     for path in (args.data, *weights.values()):
         if not Path(path).is_file():
             print(f"mlmd bench detect: no such file: {path}", file=sys.stderr)
@@ -149,6 +149,14 @@ def run_bench(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     print(table(report))
     return 0
+
+
+def _shipped(folder: Path) -> dict[str, str]:
+    """Every weights file the manifest lists, by its stem (the default ``learned.pt`` first)."""
+    manifest = folder / "manifest.json"
+    names = list(json.loads(manifest.read_text())["weights"]) if manifest.is_file() else ["learned.pt"]
+    names.sort(key=lambda n: (n != "learned.pt", n))
+    return {Path(n).stem: str(folder / n) for n in names}
 
 
 def register_all(register: Callable[..., None]) -> None:

@@ -1,11 +1,14 @@
 """Ship a trained ``best.pt`` as the detector's default weights, with its manifest.
 
     python -m mlmd_plugins.detectors.ship RUN_DIR --command "mlmd train detector ..." \
-        --train-images 200 --note "..."
+        --train-images 200 [--as learned_n5.pt] --note "..."
 
-copies RUN_DIR/best.pt to weights/learned.pt and writes weights/manifest.json: the exact
-command and seed, the training-set size, the run's last validation metrics, the file's
-sha256, size and parameter count (the manifest test checks them against the file).
+copies RUN_DIR/best.pt to weights/learned.pt (the detector's default; ``--as`` another
+name for weights shipped beside it, such as the 5-images-per-class run the bench
+reports) and records it in weights/manifest.json, other entries kept: the exact command
+and seed, the training-set size, the validation metrics of the epoch kept as best.pt and
+of the last one, the file's sha256, size and parameter count (the manifest test checks
+them against the files).
 """
 
 from __future__ import annotations
@@ -23,21 +26,25 @@ from .learned.model import Detector, count_flops, count_parameters
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
 
-def ship(run: Path, command: str, train_images: int, note: str = "") -> Path:
-    target = WEIGHTS / "learned.pt"
+def ship(run: Path, command: str, train_images: int, note: str = "", name: str = "learned.pt") -> Path:
+    """Copy ``run``/best.pt to ``weights/<name>`` and record it in the manifest."""
+    target = WEIGHTS / name
     WEIGHTS.mkdir(exist_ok=True)
     shutil.copyfile(run / "best.pt", target)
     state = torch.load(target, map_location="cpu", weights_only=False)
     model = Detector(len(state["names"]), width=int(state["width"]), reg_max=int(state["reg_max"]))
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
     evaluated = [x for x in lines if "map50" in x]
+    # best.pt is the evaluated epoch of the highest mAP@0.5:0.95 (the first of equals)
+    kept = max(evaluated, key=lambda x: x["map50_95"]) if evaluated else None
     entry = {
         "command": command,
         "seed": state["train"]["seed"],
         "train": state["train"],
         "train_images": train_images,
         "epochs_run": lines[-1]["epoch"] if lines else 0,
-        "validation": evaluated[-1] if evaluated else None,
+        "validation": kept,
+        "validation_last": evaluated[-1] if evaluated else None,
         "sha256": hashlib.sha256(target.read_bytes()).hexdigest(),
         "bytes": target.stat().st_size,
         "parameters": count_parameters(model),
@@ -45,8 +52,10 @@ def ship(run: Path, command: str, train_images: int, note: str = "") -> Path:
         "names": state["names"],
         "note": note,
     }
-    manifest = {"weights": {target.name: entry}}
-    (WEIGHTS / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    path = WEIGHTS / "manifest.json"
+    manifest = json.loads(path.read_text()) if path.is_file() else {"weights": {}}
+    manifest["weights"][target.name] = entry
+    path.write_text(json.dumps(manifest, indent=1) + "\n")
     return target
 
 
@@ -56,8 +65,9 @@ def main() -> None:
     parser.add_argument("--command", required=True)
     parser.add_argument("--train-images", type=int, required=True)
     parser.add_argument("--note", default="")
+    parser.add_argument("--as", dest="name", default="learned.pt", help="file name under weights/")
     args = parser.parse_args()
-    print(ship(args.run, args.command, args.train_images, args.note))
+    print(ship(args.run, args.command, args.train_images, args.note, args.name))
 
 
 if __name__ == "__main__":
