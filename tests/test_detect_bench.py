@@ -38,10 +38,12 @@ def _weights(tmp_path: Path, per_class: int) -> Path:
 def test_bench_reports_every_detector_and_regime_by_lighting(data, tmp_path, capsys) -> None:
     out = tmp_path / "bench.json"
     w5, w20 = _weights(tmp_path, 5), _weights(tmp_path, 20)
-    args = _args(str(data), "--weights", f"n5={w5}", "--weights", f"n20={w20}", "--json", str(out))
+    args = _args(
+        str(data), "--weights", f"n5={w5}", "--weights", f"n20={w20}", "--json", str(out), "--note", "seed 3"
+    )
     assert run_bench(args) == 0
     report = json.loads(out.read_text())
-    assert report["images"] == 4 == sum(report["lighting"].values())
+    assert report["note"] == "seed 3" and report["images"] == 4 == sum(report["lighting"].values())
     assert min(report["lighting"].values()) >= 1
     assert report["machine"]["cores"] >= 1 and report["threads"] == 2
     assert report["yolov8n"] == {"params_m": 3.2, "gflops_640": 8.7}

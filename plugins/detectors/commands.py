@@ -72,6 +72,7 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skip-opencv", action="store_true")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path, default=None, help="write the full report here")
+    parser.add_argument("--note", default="", help="recorded in the report (how the set was made, ...)")
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -116,6 +117,7 @@ def run_bench(args: argparse.Namespace) -> int:
         # the exact command line when run from the console script
         "command": shlex.join(["mlmd", *sys.argv[1:]]) if Path(sys.argv[0]).name == "mlmd" else None,
         "machine": machine(),
+        "note": args.note,
         "data": str(args.data),
         "cell": str(cell_path),
         "images": len(images),
