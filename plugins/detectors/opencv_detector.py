@@ -1,9 +1,11 @@
 """The classical detector ``opencv``: depth segmentation, top faces, shape templates.
 
 Training-free. Objects are what stands above the table in the depth image (so shadows,
-table texture and dim light do not matter to finding them); each object's top face is
-classified against the catalogue's shapes (see :mod:`.shape_features`), and the white and
-black containers, which share a shape, by their grey level against the table's.
+table texture and dim light do not matter to finding them), one per top face (see
+:func:`.geometry.segment`); each object's top face is classified against the catalogue's
+shapes, sampled on the camera's pixel lattice as a measured face is (see
+:mod:`.shape_features`), and the white and black containers, which share a shape, by
+their grey level against the table's.
 
 Settings (``stages.detector.settings`` in the cell config), all optional:
 
