@@ -76,7 +76,15 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    import os
     import shlex
+
+    # OpenMP workers that spin while they wait take the CPU from one another and from
+    # everything else on a loaded machine (two threads on two busy cores measured 20x
+    # slower than one); waiting passively costs little on an idle one. It must be set
+    # before torch loads, so the report says whether it was in time.
+    wait_policy_in_time = "torch" not in sys.modules
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
     import cv2
     import torch
@@ -123,6 +131,9 @@ def run_bench(args: argparse.Namespace) -> int:
         "images": len(images),
         "lighting": {c: sum(1 for i in images if i.lighting == c) for c in ("bright", "dim")},
         "threads": args.threads,
+        "omp_wait_policy": os.environ["OMP_WAIT_POLICY"]
+        if wait_policy_in_time
+        else "unknown (torch loaded first)",
         "yolov8n": YOLOV8N,
         "detectors": {},
     }
