@@ -188,3 +188,26 @@ def test_fusing_batch_norms_keeps_the_outputs() -> None:
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
     for (box_a, cls_a), (box_b, cls_b) in zip(before, after, strict=True):
         assert torch.allclose(box_a, box_b, atol=1e-4) and torch.allclose(cls_a, cls_b, atol=1e-4)
+
+
+def test_training_can_start_from_given_weights(tmp_path: Path) -> None:
+    from mlmd_plugins.detectors.learned.train import train
+    from mlmd_plugins.synthetic.dataset import write_detection
+
+    cell = sim_cell()
+    data = write_detection(tmp_path / "set", 2, seed=5, cell=cell, progress=False)
+    names = tuple(cell.classes)
+    start = tmp_path / "start.pt"
+    model = Detector(len(names), width=8)
+    for head in model.heads:  # no box scores above the evaluation's threshold: a quick evaluation
+        torch.nn.init.constant_(head.cls[-1].bias, -12.0)
+    save_weights(model, names, TrainConfig(data="-", out="-", size=96), start)
+    cfg = TrainConfig(data=str(data), out=str(tmp_path / "run"), epochs=1, batch=2, size=96, width=8)
+    # lr 0: the run's weights are the ones it started from
+    train(dataclasses.replace(cfg, lr=0.0, init=str(start)), progress=False)
+    got = torch.load(tmp_path / "run" / "best.pt", weights_only=False)["model"]
+    want = torch.load(start, weights_only=False)["model"]
+    convs = [k for k in want if k.endswith("conv.weight")]
+    assert convs and all(torch.equal(got[k], want[k]) for k in convs)
+    with pytest.raises(DatasetError, match="width"):
+        train(dataclasses.replace(cfg, out=str(tmp_path / "r2"), width=16, init=str(start)), progress=False)

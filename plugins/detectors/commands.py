@@ -24,6 +24,7 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-every", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--init", type=Path, default=None, help="start from these weights (a best.pt)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -48,6 +49,7 @@ def run_train(args: argparse.Namespace) -> int:
             limit=limit,
             eval_every=args.eval_every,
             threads=args.threads,
+            init=str(args.init) if args.init else None,
         )
         metrics = train(cfg, progress=not args.quiet, resume=args.resume)
     except DatasetError as exc:

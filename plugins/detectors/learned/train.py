@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ..metrics import ImageResult, evaluate
-from .data import augment, load_split, read_spec
+from .data import DatasetError, augment, load_split, read_spec
 from .infer import predict, to_tensor
 from .loss import DetectionLoss
 from .model import Detector, anchor_points, flatten
@@ -40,6 +40,8 @@ class TrainConfig:
     limit: int | None = None  # the first N training images (by name), for small-data runs
     eval_every: int = 5
     threads: int = 2
+    init: str | None = None  # a best.pt to start from (the network is fully convolutional,
+    # so weights trained at one input size start another)
 
 
 def bar(done: int, total: int, text: str, start: float) -> None:
@@ -87,6 +89,14 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = False) -> dict
 
     start_epoch, best, metrics = 0, -1.0, {}
     last = out / "last.pt"
+    if cfg.init and not (resume and last.is_file()):
+        start = torch.load(cfg.init, map_location="cpu", weights_only=False)
+        if tuple(start["names"]) != tuple(spec.names) or int(start["width"]) != cfg.width:
+            raise DatasetError(
+                f"{cfg.init}: weights for classes {start['names']} at width {start['width']}, "
+                f"expected {list(spec.names)} at width {cfg.width}"
+            )
+        model.load_state_dict({k: v.float() for k, v in start["model"].items()})
     if resume and last.is_file():
         state = torch.load(last, weights_only=False)
         model.load_state_dict(state["model"])
