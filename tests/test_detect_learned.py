@@ -160,15 +160,21 @@ def test_boxes_without_depth_land_on_the_table_plane(tmp_path: Path) -> None:
 
 
 def test_shipped_weights_match_their_manifest() -> None:
-    manifest = json.loads((SHIPPED.parent / "manifest.json").read_text())
-    entry = manifest["weights"][SHIPPED.name]
-    assert hashlib.sha256(SHIPPED.read_bytes()).hexdigest() == entry["sha256"]
-    assert SHIPPED.stat().st_size == entry["bytes"] <= 20 * 1024 * 1024
-    state = torch.load(SHIPPED, map_location="cpu", weights_only=False)
-    assert tuple(state["names"]) == tuple(sim_cell().classes)
-    model = Detector(len(state["names"]), width=state["width"])
-    assert count_parameters(model) == entry["parameters"]
-    assert "mlmd train detector" in entry["command"]
+    manifest = json.loads((SHIPPED.parent / "manifest.json").read_text())["weights"]
+    assert SHIPPED.name in manifest
+    for name, entry in manifest.items():
+        path = SHIPPED.parent / name
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == entry["sha256"], name
+        assert path.stat().st_size == entry["bytes"] <= 20 * 1024 * 1024
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        assert tuple(state["names"]) == tuple(sim_cell().classes)
+        assert state["train"]["limit"] == entry["train_images"] and state["train"]["seed"] == entry["seed"]
+        model = Detector(len(state["names"]), width=state["width"])
+        assert count_parameters(model) == entry["parameters"]
+        assert "mlmd train detector" in entry["command"]
+        assert entry["validation"]["map50_95"] == max(
+            v["map50_95"] for v in (entry["validation"], entry["validation_last"])
+        )
 
 
 def test_fusing_batch_norms_keeps_the_outputs() -> None:
