@@ -3,7 +3,9 @@
 Settings (cell config ``stages.classifier.settings``):
 
 * ``weights``: path of a ``vcm.pt`` written by ``mlmd train vcm`` (default: the shipped file)
-* ``threads``: torch intra-op threads (default 2)
+* ``threads``: torch intra-op threads (default 1: the 1.2 M-parameter model runs in ~24 ms
+  on one core, and two threads stall whenever anything else holds the other core; measured
+  28 ms to over 1 s per clip with a training run beside it)
 
 Tasks 1 and 3 share the ``simple_manipulation`` video type; the job decides: novel
 nouns given -> task 3, else task 1. Whether a label is confident enough is the runner's
@@ -84,7 +86,7 @@ class VcmClassifier(Component):
 
     def __init__(self, settings: Mapping[str, object]) -> None:
         self.weights = Path(str(settings.get("weights") or DEFAULT_WEIGHTS)).expanduser()
-        threads = settings.get("threads", 2)
+        threads = settings.get("threads", 1)
         if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
             raise ConfigError(
                 None, "stages.classifier.settings.threads", f"expected a positive integer, got {threads!r}"
