@@ -310,6 +310,10 @@ def _group_help(parser: argparse.ArgumentParser, name: str) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # OpenMP threads that wait by spinning stall torch whenever another process holds a
+    # core (a 2-thread detector measured 2149 ms a scene that way, 84 ms on 1 thread); set
+    # before any plugin loads torch, and only where the operator has not chosen otherwise
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from mlmd.components import StageError
     from mlmd.config import ConfigError
     from mlmd.control import ControlError

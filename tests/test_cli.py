@@ -36,3 +36,14 @@ def test_a_bad_config_is_reported_with_its_key(tmp_path: Path, capsys: pytest.Ca
     bad.write_text("name: x\n")
     assert cli.main(["check-config", str(bad)]) == 1
     assert f"{bad}: camera: missing; this key is required" in capsys.readouterr().err
+
+
+def test_openmp_threads_wait_passively_unless_the_operator_chose(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    cli.main(["plugins"])
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")
+    cli.main(["plugins"])
+    assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
