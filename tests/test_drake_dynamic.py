@@ -137,3 +137,30 @@ def test_the_timeline_runs_the_moves_back_to_back(cell, boxed):  # noqa: F811
 def test_an_unknown_mode_names_the_key_and_the_modes(cell, tmp_path):  # noqa: F811
     with pytest.raises(ConfigError, match=r"stages\.backend\.settings\.mode.*kinematic, dynamic.*'fast'"):
         DrakeSimBackend(ComponentContext(cell, {"mode": "fast"}, tmp_path, "drake_sim"))
+
+
+def test_a_diverging_contact_solver_fails_the_step_with_where_and_why(
+    cell,  # noqa: F811
+    planner,  # noqa: F811
+    two_part_scene,  # noqa: F811
+    tmp_path,
+    monkeypatch,
+):
+    from mlmd_plugins.drake import dynamic
+
+    from mlmd.components import StageError
+
+    plan = planner.plan(into_containers(two_part_scene), two_part_scene)
+    real = dynamic.DynamicCell.advance_to_step
+
+    def diverge_late(self, n):
+        if n * dynamic.TIME_STEP_S > 1.0:
+            raise RuntimeError("The SAP solver failed to converge at simulation time = 1.0.\nReasons: ...")
+        real(self, n)
+
+    monkeypatch.setattr(dynamic.DynamicCell, "advance_to_step", diverge_late)
+    with pytest.raises(
+        StageError,
+        match=r"solver failed at t = 0\.9\d\d s, during plan item 1 of \d+: The SAP solver failed[^\n]*$",
+    ):
+        backend(cell, tmp_path, mode="dynamic").execute(plan, two_part_scene)

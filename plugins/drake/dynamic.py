@@ -363,9 +363,21 @@ def simulate(
         while world.steps < n_end:
             if stop.is_set():
                 return False
-            world.advance_to_step(min(world.steps + CHUNK_STEPS, n_end))
+            advance(min(world.steps + CHUNK_STEPS, n_end))
             worst = max(worst, world.tracking_error())
         return True
+
+    def advance(n: int) -> None:
+        try:
+            world.advance_to_step(n)
+        except RuntimeError as exc:
+            # SAP gives up on some stiff contacts (seen with a part among container walls):
+            # the job fails with where and why, the plan having been sent nowhere else
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise StageError(
+                f"dynamic simulation: the contact solver failed at t = {world.time:.3f} s, during plan "
+                f"item {executed} of {len(plan.items)}: {first}"
+            ) from exc
 
     def take_releases() -> None:
         releases.extend((i, world.pose(i)) for i in settling)
@@ -390,7 +402,7 @@ def simulate(
     if completed:
         done = world.steps
         while world.steps < done + round(SETTLE_MAX_S / TIME_STEP_S) and not stop.is_set():
-            world.advance_to_step(world.steps + CHUNK_STEPS)
+            advance(world.steps + CHUNK_STEPS)
             if world.steps >= done + round(SETTLE_MIN_S / TIME_STEP_S) and world.still():
                 break
     take_releases()
