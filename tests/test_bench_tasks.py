@@ -123,12 +123,14 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
     for method in ("vima", "mlm_n"):
         cell = data["summary"][method]["bright"]["1"]
         assert cell["jobs"] == 1 and 0.0 <= cell["success_rate"] <= 1.0
+        assert cell["held_rate"] == (1.0 if data["jobs"][method][0]["state"] == "CONFIRM_TASK" else 0.0)
         (job_result,) = data["jobs"][method]
         assert job_result["stage_s"]["AWAIT_DEMO"] >= 0.0  # stage times come from the journal
         if not job_result["success"]:
             assert cell["failures"], "a failed job must say why"
     text = (out / "bench_tasks.md").read_text()
     assert "| 1 simple manipulation |" in text and "(68%)" in text and "(96%)" in text
+    assert "## Held for the operator" in text
     assert (out / "bench_tasks.png").stat().st_size > 1000
 
 

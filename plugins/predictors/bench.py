@@ -409,6 +409,7 @@ def summarise(results: Mapping[str, list[JobResult]], tasks: Sequence[int], ligh
                     "jobs": len(mine),
                     "success_rate": sum(r.success for r in mine) / len(mine),
                     "goal_reached_rate": sum(bool(r.goal_reached) for r in mine) / len(mine),
+                    "held_rate": sum(r.state == "CONFIRM_TASK" for r in mine) / len(mine),
                     "moved_jobs": sum(r.moved for r in mine),
                     "eid_mm": round(1000.0 * float(np.mean(eids)), 2) if eids else None,
                     "stage_ms": {

@@ -33,38 +33,45 @@ def write_markdown(summary: Mapping, meta: Mapping, path: Path, chart: Path | No
         "success judged by the synthetic ground truth. Wall time "
         f"{meta['wall_s']} s. Command: `{meta['command']}`.",
         "",
-        "## Success rate (ground truth), with the paper's figure (VIMA-Bench) in brackets",
-        "",
     ]
     header = ["task"] + [f"{METHOD_NAMES[m]} {lt}" for m in methods for lt in lightings]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for task in tasks:
-        row = [f"{task} {TASKS[task].replace('_', ' ')}"]
-        for m in methods:
-            for lt in lightings:
-                c = _cells(summary, m, lt, task)
-                paper = PAPER[task][PAPER_COLUMN[m]]
-                row.append("-" if c is None else f"{_pct(c['success_rate'])} ({paper}%)")
-        lines.append("| " + " | ".join(row) + " |")
-    lines += ["", "## The task template's own goal_reached (for comparison)", ""]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for task in tasks:
-        row = [str(task)]
-        for m in methods:
-            for lt in lightings:
-                c = _cells(summary, m, lt, task)
-                row.append("-" if c is None else _pct(c["goal_reached_rate"]))
-        lines.append("| " + " | ".join(row) + " |")
-    lines += ["", "## EID (eq. 3, mm; paper Figure 7) for tasks 1 and 5", ""]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for task in (t for t in tasks if t in (1, 5)):
-        row = [str(task)]
-        for m in methods:
-            for lt in lightings:
-                c = _cells(summary, m, lt, task)
-                row.append("-" if c is None or c["eid_mm"] is None else f"{c['eid_mm']:.2f}")
-        lines.append("| " + " | ".join(row) + " |")
-    lines += ["", "## Median time per stage (ms; Table VII), successful pipelines up to PLAN", ""]
+
+    def table(title: str, rows: list[int], first, value) -> None:
+        """One row per task, one column per method and lighting: ``value(cell, method)``."""
+        lines.extend([title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)])
+        for task in rows:
+            row = [first(task)]
+            for m in methods:
+                for lt in lightings:
+                    c = _cells(summary, m, lt, task)
+                    row.append("-" if c is None else value(c, m, task))
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+
+    def named(task: int) -> str:
+        return f"{task} {TASKS[task].replace('_', ' ')}"
+
+    table(
+        "## Success rate (ground truth), with the paper's figure (VIMA-Bench) in brackets",
+        tasks,
+        named,
+        lambda c, m, task: f"{_pct(c['success_rate'])} ({PAPER[task][PAPER_COLUMN[m]]}%)",
+    )
+    table(
+        "## Held for the operator (an unsure classification waits at CONFIRM_TASK; counted as failed above)",
+        tasks,
+        str,
+        lambda c, m, task: _pct(c.get("held_rate")),
+    )
+    table("## The task template's own goal_reached (for comparison)", tasks, str,
+          lambda c, m, task: _pct(c["goal_reached_rate"]))  # fmt: skip
+    table(
+        "## EID (eq. 3, mm; paper Figure 7) for tasks 1 and 5",
+        [t for t in tasks if t in (1, 5)],
+        str,
+        lambda c, m, task: "-" if c["eid_mm"] is None else f"{c['eid_mm']:.2f}",
+    )
+    lines += ["## Median time per stage (ms; Table VII), successful pipelines up to PLAN", ""]
     stages = ["CLASSIFY", "DETECT", "PROMPT", "PLAN", "EXECUTE"]
     lines += ["| method | lighting | task | " + " | ".join(stages) + " | before execution |"]
     lines += ["|" + "---|" * (len(stages) + 4)]
