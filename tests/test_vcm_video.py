@@ -39,6 +39,21 @@ def test_short_videos_repeat_frames_and_spans_crop_in_time():
         sample_indices(10, 2, span=(0.6, 0.4))
 
 
+def test_a_model_reading_the_ends_gets_the_very_first_and_last_frames():
+    from mlmd_plugins.vcm.dataset import Augment, eval_indices, train_indices
+    from mlmd_plugins.vcm.model import VcmConfig
+
+    plain, pinned = sample_indices(100, 8), sample_indices(100, 8, ends=True)
+    assert (plain[0], plain[-1]) == (6, 93)  # segment middles
+    assert (pinned[0], pinned[-1]) == (0, 99) and (pinned[1:-1] == plain[1:-1]).all()
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # the crop and time warp move only the frames between
+        idx = train_indices(32, 8, rng, Augment(temporal_crop=0.2), ends=True)
+        assert idx[0] == 0 and idx[-1] == 31 and (np.diff(idx) >= 0).all()
+    assert eval_indices(32, 8, ends=True)[-1] == 31
+    assert VcmConfig(motion="both").keeps_ends and not VcmConfig(motion="previous").keeps_ends
+
+
 def test_letterbox_keeps_the_aspect_ratio_with_black_bars():
     img = np.full((48, 96, 3), 200, np.uint8)
     out = letterbox(img, 64)

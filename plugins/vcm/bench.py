@@ -127,7 +127,11 @@ def latency(classifier, video: Path, runs: int) -> dict:
         classifier.probabilities(video)
         total.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        clip = read_frames(video, sample_indices(count, loaded.config.frames), loaded.config.image_size)
+        clip = read_frames(
+            video,
+            sample_indices(count, loaded.config.frames, ends=loaded.config.keeps_ends),
+            loaded.config.image_size,
+        )
         x = torch.from_numpy(normalise(clip, loaded.normalisation)).unsqueeze(0)
         t1 = time.perf_counter()
         with torch.inference_mode():

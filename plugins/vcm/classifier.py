@@ -120,7 +120,7 @@ class VcmClassifier(Component):
         assert self.loaded is not None
         cfg = self.loaded.config
         decoded = decode(demo.video)
-        wanted = sample_indices(decoded.frame_count, cfg.frames)
+        wanted = sample_indices(decoded.frame_count, cfg.frames, ends=cfg.keeps_ends)
         return np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
 
     def probabilities(self, video: Path, frame_count: int | None = None) -> dict[str, float]:
@@ -135,7 +135,9 @@ class VcmClassifier(Component):
         count = frame_count if frame_count and frame_count > 0 else probe(video)[0]
         if count <= 0:
             raise StageError(f"{video}: reports no frames")
-        return self.probabilities_of(read_frames(video, sample_indices(count, cfg.frames), cfg.image_size))
+        return self.probabilities_of(
+            read_frames(video, sample_indices(count, cfg.frames, ends=cfg.keeps_ends), cfg.image_size)
+        )
 
     def probabilities_of(self, clip: np.ndarray) -> dict[str, float]:
         """Calibrated probabilities for a clip already sampled: uint8 (frames, size, size, 3)."""

@@ -25,7 +25,7 @@ import numpy as np
 from mlmd.components import StageError
 from mlmd.model import VIDEO_TYPES
 
-from .video import probe, read_frames, sample_indices
+from .video import pin_ends, probe, read_frames, sample_indices
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
 MANIFEST = "manifest.csv"
@@ -184,19 +184,22 @@ class Augment:
     noise: tuple[float, float] = (0.0, 0.02)  # Gaussian sensor noise, of full scale
 
 
-def eval_indices(cached: int, frames: int) -> np.ndarray:
+def eval_indices(cached: int, frames: int, ends: bool = False) -> np.ndarray:
     """The test-time frames (segment middles) within a cache of ``cached`` frames."""
-    return sample_indices(cached, frames)
+    return sample_indices(cached, frames, ends=ends)
 
 
-def train_indices(cached: int, frames: int, rng: np.random.Generator, aug: Augment) -> np.ndarray:
-    """Random frames within segments over a randomly cropped and time-warped span."""
+def train_indices(
+    cached: int, frames: int, rng: np.random.Generator, aug: Augment, ends: bool = False
+) -> np.ndarray:
+    """Random frames within segments over a randomly cropped and time-warped span (with
+    ``ends``, the first and last are the cache's: the crop and warp move the rest)."""
     a = rng.uniform(0.0, aug.temporal_crop)
     b = 1.0 - rng.uniform(0.0, aug.temporal_crop)
     u = (np.arange(frames) + rng.uniform(0.0, 1.0, frames)) / frames  # jittered segment positions
     u = u ** rng.uniform(*aug.speed)  # a demo done faster at the start or at the end
     pos = (a + (b - a) * u) * cached
-    return np.clip(np.floor(pos), 0, cached - 1).astype(np.int64)
+    return pin_ends(np.clip(np.floor(pos), 0, cached - 1).astype(np.int64), cached, ends)
 
 
 def augment_frames(clip: np.ndarray, rng: np.random.Generator, aug: Augment) -> np.ndarray:

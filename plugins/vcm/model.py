@@ -70,6 +70,11 @@ class VcmConfig:
         return MOTION_KINDS[self.motion]
 
     @property
+    def keeps_ends(self) -> bool:
+        """Whether clips for this model take the video's first and last frames as their ends."""
+        return self.motion in ("ends", "both")
+
+    @property
     def in_channels(self) -> int:
         return 3 * (1 + self.motion_kinds)
 

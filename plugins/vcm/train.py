@@ -94,16 +94,22 @@ class Clips:
         return len(self.items)
 
     def batch(
-        self, idx: Sequence[int], frames: int, norm: str, rng: np.random.Generator | None, aug: Augment
+        self,
+        idx: Sequence[int],
+        cfg: VcmConfig,
+        norm: str,
+        rng: np.random.Generator | None,
+        aug: Augment,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Clips ``idx`` as a network batch: augmented when ``rng`` is given."""
+        """Clips ``idx`` as a network batch for ``cfg``: augmented when ``rng`` is given."""
         xs = []
+        frames, ends = cfg.frames, cfg.keeps_ends
         for i in idx:
             clip = self.clips[i]
             if rng is None:
-                x = clip[eval_indices(len(clip), frames)]
+                x = clip[eval_indices(len(clip), frames, ends)]
             else:
-                x = augment_frames(clip[train_indices(len(clip), frames, rng, aug)], rng, aug)
+                x = augment_frames(clip[train_indices(len(clip), frames, rng, aug, ends)], rng, aug)
             xs.append(normalise(x, norm))
         return torch.from_numpy(np.stack(xs)), torch.from_numpy(self.labels[list(idx)])
 
@@ -138,7 +144,7 @@ def predict_logits(
     with torch.inference_mode():
         for s in range(0, len(clips), batch):
             idx = list(range(s, min(len(clips), s + batch)))
-            x, _ = clips.batch(idx, settings.model.frames, settings.normalisation, None, settings.augment)
+            x, _ = clips.batch(idx, settings.model, settings.normalisation, None, settings.augment)
             out.append(model(x))
     return torch.cat(out) if out else torch.zeros(0, settings.model.num_classes)
 
@@ -251,7 +257,7 @@ def train(
             for g in opt.param_groups:
                 g["lr"] = settings.lr * lr_factor(state["step"], total_steps, warmup)
             idx = order[b * settings.batch_size : (b + 1) * settings.batch_size]
-            x, y = train_clips.batch(idx, cfg.frames, settings.normalisation, rng, settings.augment)
+            x, y = train_clips.batch(idx, cfg, settings.normalisation, rng, settings.augment)
             loss = F.cross_entropy(model(x), y, label_smoothing=settings.label_smoothing)
             opt.zero_grad(set_to_none=True)
             loss.backward()

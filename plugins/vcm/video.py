@@ -34,11 +34,15 @@ def sample_indices(
     segments: int,
     rng: np.random.Generator | None = None,
     span: tuple[float, float] = (0.0, 1.0),
+    ends: bool = False,
 ) -> np.ndarray:
     """One frame index per uniform segment: the middle one, or a random one when ``rng``.
 
     ``span`` restricts the segments to a fraction of the video (a temporal crop used for
-    augmentation). Short videos repeat frames rather than fail.
+    augmentation). ``ends`` takes the video's very first and last frames for the first and
+    last segments: the scene before the hand enters and after it has left, which a model
+    with ``ends`` difference channels compares every frame with. Short videos repeat
+    frames rather than fail.
     """
     a, b = span
     if not 0.0 <= a < b <= 1.0:
@@ -46,7 +50,15 @@ def sample_indices(
     edges = segment_edges(frame_count, segments, a * frame_count, b * frame_count)
     lo, hi = edges[:-1], edges[1:]
     pos = (lo + hi) / 2.0 if rng is None else rng.uniform(lo, hi)
-    return np.clip(np.floor(pos), 0, frame_count - 1).astype(np.int64)
+    return pin_ends(np.clip(np.floor(pos), 0, frame_count - 1).astype(np.int64), frame_count, ends)
+
+
+def pin_ends(indices: np.ndarray, frame_count: int, ends: bool) -> np.ndarray:
+    """``indices`` with the first and last replaced by the video's first and last frame."""
+    if ends and len(indices) >= 2:
+        indices = indices.copy()
+        indices[0], indices[-1] = 0, frame_count - 1
+    return indices
 
 
 def letterbox(image: np.ndarray, size: int) -> np.ndarray:
