@@ -360,6 +360,16 @@ def run(args: argparse.Namespace) -> int:
             f"mlmd bench tasks --jobs {args.jobs} --seed {args.seed} --tasks {args.tasks} "
             f"--lighting {args.lighting} --methods {args.methods} --out {args.out}"
             + (f" --backend-mode {args.backend_mode}" if args.backend_mode else "")
+            + "".join(
+                f" --{flag.replace('_', '-')} {getattr(args, flag)}"
+                for flag in (
+                    "weights_small",
+                    "weights_normal",
+                    "detector_weights_small",
+                    "detector_weights_normal",
+                )
+                if getattr(args, flag) is not None
+            )
         ),
         "backend_mode": args.backend_mode or "the cell's",
     }
