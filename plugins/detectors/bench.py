@@ -151,29 +151,11 @@ def check_targets(entry: Mapping, per_class: int | None) -> dict:
 
 def machine() -> dict:
     """What the timings were taken on."""
-    import os
-    import platform
-
     import torch
 
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "opencv": cv2.__version__,
-        "numpy": np.__version__,
-        "load_average": list(os.getloadavg()),
-    }
+    from mlmd.host import machine_facts
+
+    return machine_facts(torch=torch.__version__, opencv=cv2.__version__, numpy=np.__version__)
 
 
 def table(report: Mapping) -> str:
