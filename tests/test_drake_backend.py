@@ -94,10 +94,15 @@ def test_a_cup_that_misses_moves_nothing(cell, planner, tmp_path):
     assert "found no part" in report.detail
 
 
-def test_stop_from_another_thread_ends_the_run_at_once(cell, planner, two_part_scene, tmp_path):
+# playback in real time takes as long as the plan; the dynamic simulation flat out takes
+# seconds too: stopped, each ends within a sample or a 20 ms chunk of the stop
+@pytest.mark.parametrize(
+    "settings", [{"realtime_factor": 1.0}, {"mode": "dynamic"}], ids=["playback", "dynamic"]
+)
+def test_stop_from_another_thread_ends_the_run_at_once(cell, planner, two_part_scene, tmp_path, settings):
     plan = planner.plan(into_containers(two_part_scene), two_part_scene)
     assert plan.duration > 2.0
-    b = backend(cell, tmp_path, realtime_factor=1.0)
+    b = backend(cell, tmp_path, **settings)
     threading.Timer(0.3, b.stop).start()
     t0 = time.monotonic()
     report = b.execute(plan, two_part_scene)
@@ -105,6 +110,7 @@ def test_stop_from_another_thread_ends_the_run_at_once(cell, planner, two_part_s
     assert not report.completed and report.items_executed < report.items_total
     assert elapsed < 0.6
     assert report.detail.startswith("stopped")
+    assert set(report.final_poses) == {0, 1, 2}
 
 
 def test_bad_settings_name_the_key(cell, tmp_path):

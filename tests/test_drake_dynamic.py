@@ -7,8 +7,6 @@ Plans are short (one step, or the first items of one) to keep the simulations br
 from __future__ import annotations
 
 import dataclasses
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -105,20 +103,6 @@ def test_a_cup_that_closes_over_nothing_holds_nothing(cell, planner, tmp_path): 
     assert "step 0: the suction cup found no part" in report.detail
     np.testing.assert_allclose(report.final_poses[0].position, scene.objects[0].position, atol=2e-4)
     assert report.releases == ()
-
-
-def test_stop_from_another_thread_ends_the_simulation_early(cell, planner, two_part_scene, tmp_path):  # noqa: F811
-    plan = planner.plan(into_containers(two_part_scene), two_part_scene)
-    b = backend(cell, tmp_path, mode="dynamic")
-    threading.Timer(0.3, b.stop).start()
-    t0 = time.monotonic()
-    report = b.execute(plan, two_part_scene)
-    elapsed = time.monotonic() - t0
-    # flat out the whole plan takes seconds; stopped, it ends within a chunk of the stop
-    assert not report.completed and report.items_executed < report.items_total
-    assert elapsed < 0.6
-    assert report.detail.startswith("stopped")
-    assert set(report.final_poses) == {0, 1, 2}
 
 
 def test_the_timeline_runs_the_moves_back_to_back(cell, boxed):  # noqa: F811

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 
@@ -116,11 +117,7 @@ def test_geometric_augmentation_turns_and_mirrors_the_whole_clip_alike():
         assert spots[0] == spots[1] == spots[2]  # one transform for the whole clip
         corners.add(spots[0])
     assert len(corners) == 8  # four quarter turns, each mirrored or not
-    fixed = augment_frames(
-        clip,
-        np.random.default_rng(0),
-        Augment(flip=False, rotate=False, **photometric_off, crop_scale=(1.0, 1.0), brightness=(0.0, 0.0)),
-    )
+    fixed = augment_frames(clip, np.random.default_rng(0), dataclasses.replace(aug, flip=False, rotate=False))
     assert fixed[0, 2, 12, 0] > 100
 
 
