@@ -8,7 +8,7 @@ import pytest
 from mlmd_plugins.vcm import training_items
 from mlmd_plugins.vcm.classifier import VcmClassifier, task_of
 from mlmd_plugins.vcm.model import VcmConfig
-from mlmd_plugins.vcm.ship import sha256, ship
+from mlmd_plugins.vcm.ship import manifest_path, sha256, ship
 from mlmd_plugins.vcm.toy import write_toy_dataset
 from mlmd_plugins.vcm.train import TrainSettings, train
 from mlmd_plugins.vcm.video import probe
@@ -78,6 +78,19 @@ def test_ship_writes_a_manifest_that_matches_the_file(run, tmp_path):
     m = ship(out, tmp_path / "weights", data_note="toy")
     assert m["sha256"] == sha256(tmp_path / "weights" / "vcm.pt")
     assert json.loads((tmp_path / "weights" / "manifest.json").read_text())["command"] == "mlmd train vcm toy"
+
+
+def test_ship_under_another_name_keeps_the_default_and_its_manifest(run, tmp_path):
+    _, out = run
+    dest = tmp_path / "weights"
+    default = ship(out, dest)
+    small = ship(out, dest, data_note="10 per type", name="vcm_s.pt")
+    assert manifest_path(dest / "vcm_s.pt") == dest / "vcm_s.manifest.json"
+    assert json.loads((dest / "vcm_s.manifest.json").read_text()) == small
+    assert small["file"] == "vcm_s.pt" and small["sha256"] == sha256(dest / "vcm_s.pt")
+    assert json.loads((dest / "manifest.json").read_text()) == default  # untouched
+    with pytest.raises(ValueError, match="plain file name"):
+        ship(out, dest, name="../elsewhere.pt")
 
 
 def test_plugin_registers_the_classifier_and_both_commands():

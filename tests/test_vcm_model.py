@@ -145,3 +145,41 @@ def test_conv_stem_gives_the_same_token_grid_and_is_counted():
     with counter, torch.inference_mode():
         model(torch.randn(1, cfg.frames, 3, 64, 64))
     assert counter.get_total_flops() <= count_flops(cfg) <= 1.15 * counter.get_total_flops()
+
+
+def test_cnn_stem_is_a_wider_conv_stack_to_the_same_grid_and_is_counted():
+    cfg = VcmConfig(frames=2, image_size=64, dim=64, depth=1, heads=2, stem="cnn")
+    model = TimeSformer(cfg).eval()
+    convs = [m for m in model.patch_embed if isinstance(m, torch.nn.Conv2d)]
+    assert [c.out_channels for c in convs] == [32, 64, 64, 64]  # 32-64-64, then the token width
+    assert all(c.stride == (2, 2) for c in convs)
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in model.patch_embed) == 3
+    assert model.patch_embed(torch.zeros(2, cfg.in_channels, 64, 64)).shape == (2, 64, 4, 4)
+    counter = FlopCounterMode(display=False)
+    with counter, torch.inference_mode():
+        model(torch.randn(1, cfg.frames, 3, 64, 64))
+    assert counter.get_total_flops() <= count_flops(cfg) <= 1.15 * counter.get_total_flops()
+    narrow = VcmConfig(frames=2, image_size=64, dim=64, depth=1, heads=2, stem="conv")
+    assert count_flops(cfg) > count_flops(narrow)
+    with pytest.raises(ValueError, match="stem must be one of"):
+        VcmConfig(stem="resnet")
+
+
+def test_mean_pool_reads_the_patch_tokens_and_old_configs_keep_the_cls_head():
+    assert VcmConfig.from_dict({"stem": "conv", "motion": "both"}).pool == "cls"  # weights before pools
+    with pytest.raises(ValueError, match="pool must be one of"):
+        VcmConfig(pool="max")
+    torch.manual_seed(0)
+    cfg = VcmConfig(frames=2, image_size=32, dim=32, depth=1, heads=2, stem="linear", pool="cls+mean")
+    model = TimeSformer(cfg).eval()
+    video = torch.randn(1, 2, 3, 32, 32)
+    with torch.no_grad():
+        with_mean = model(video)
+        plain = TimeSformer(VcmConfig(**{**cfg.to_dict(), "pool": "cls"})).eval()
+        plain.load_state_dict(model.state_dict())  # same parameters: only the pooling differs
+        assert not torch.allclose(with_mean, plain(video), atol=1e-4)
+    # the loss reaches every patch token's embedding straight from the head
+    model.train()
+    model(video).sum().backward()
+    assert model.pos_embed.grad[0, 1:].abs().sum(dim=1).min() > 0
+    assert count_flops(cfg) > count_flops(VcmConfig(**{**cfg.to_dict(), "pool": "cls"}))

@@ -24,7 +24,7 @@ from mlmd_plugins.vcm.dataset import (
 )
 from mlmd_plugins.vcm.model import TimeSformer, VcmConfig
 from mlmd_plugins.vcm.toy import write_toy_dataset
-from mlmd_plugins.vcm.train import TrainSettings, lr_factor, train
+from mlmd_plugins.vcm.train import TrainSettings, lr_factor, param_groups, train
 from mlmd_plugins.vcm.video import normalise
 
 from mlmd.components import StageError
@@ -222,5 +222,37 @@ def test_every_model_option_of_the_command_reaches_the_settings():
     s = settings_from_args(parser.parse_args([*argv, "--dim", "64", "--heads", "2", "--frames", "6"]))
     assert (s.model.stem, s.model.motion, s.model.dropout, s.model.drop_path) == ("linear", "none", 0.2, 0.3)
     assert (s.model.dim, s.model.heads, s.model.frames) == (64, 2, 6)
+    s = settings_from_args(
+        parser.parse_args([*argv[:3], "--stem", "cnn", "--pool", "cls+mean", "--stem-lr-scale", "4"])
+    )
+    assert (s.model.stem, s.model.pool, s.stem_lr_scale) == ("cnn", "cls+mean", 4.0)
     defaults = settings_from_args(parser.parse_args(["data", "--out", "o"]))
     assert defaults == TrainSettings()  # the command's defaults are the library's
+
+
+def test_the_stem_learns_at_its_own_rate_and_norms_are_not_decayed():
+    model = TimeSformer(TINY)
+    settings = TrainSettings(model=TINY, lr=1e-3, stem_lr_scale=5.0, weight_decay=0.05)
+    groups = param_groups(model, settings)
+    stem = {id(p) for p in model.patch_embed.parameters()}
+    assert sum(len(g["params"]) for g in groups) == len(list(model.parameters()))
+    for g in groups:
+        in_stem = {id(p) in stem for p in g["params"]}
+        assert len(in_stem) == 1  # a group is all stem or all not
+        assert g["lr_scale"] == (5.0 if in_stem.pop() else 1.0)
+        if g["weight_decay"]:
+            assert all(p.ndim >= 2 for p in g["params"])
+    assert groups[0]["lr_scale"] == 1.0 and groups[0]["weight_decay"] == 0.05
+    no_decay = {id(p) for g in groups if not g["weight_decay"] for p in g["params"]}
+    assert id(model.pos_embed) in no_decay and id(model.norm.weight) in no_decay
+
+
+def test_a_frozen_stem_stays_put_while_the_blocks_learn(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.25, 0)
+    settings = TrainSettings(model=TINY, epochs=1, stem_lr_scale=0.0, seed=0)
+    torch.manual_seed(settings.seed)
+    start = TimeSformer(TINY).state_dict()
+    train(tr, val, settings, tmp_path, progress=False, log=lambda s: None, max_steps=2)
+    after = torch.load(tmp_path / "last.pt", weights_only=False)["model"]
+    assert torch.equal(after["patch_embed.0.weight"], start["patch_embed.0.weight"])  # the train loop's rate
+    assert not torch.equal(after["blocks.0.attn.qkv.weight"], start["blocks.0.attn.qkv.weight"])

@@ -43,6 +43,9 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, default=60)
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument(
+        "--stem-lr-scale", type=float, default=1.0, help="the stem learns at this multiple of --lr"
+    )
     parser.add_argument("--warmup-epochs", type=int, default=3)
     parser.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement")
     parser.add_argument("--frames", type=int, default=8)
@@ -58,7 +61,18 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
         default="both",
         help="difference channels: to the previous frame, to the clip's ends, both, or none",
     )
-    parser.add_argument("--stem", choices=("linear", "conv"), default="conv", help="patch embedding")
+    parser.add_argument(
+        "--stem",
+        choices=("linear", "conv", "cnn"),  # model.STEMS
+        default="conv",
+        help="patch embedding: one projection, a narrow conv stack, or a wider CNN (hybrid)",
+    )
+    parser.add_argument(
+        "--pool",
+        choices=("cls", "cls+mean"),  # model.POOLS
+        default="cls",
+        help="what the head reads: the CLS token, or it plus the mean patch token",
+    )
     parser.add_argument("--normalisation", choices=("clip", "fixed"), default="clip")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -86,12 +100,14 @@ def settings_from_args(args: argparse.Namespace):
         drop_path=args.drop_path,
         motion=args.motion,
         stem=args.stem,
+        pool=args.pool,
     )
     return TrainSettings(
         model=model,
         epochs=args.epochs,
         batch_size=args.batch_size,
         lr=args.lr,
+        stem_lr_scale=args.stem_lr_scale,
         warmup_epochs=args.warmup_epochs,
         patience=args.patience,
         val_fraction=args.val_fraction,

@@ -23,6 +23,12 @@ from torch import nn
 
 #: the difference channels a model may take, and how many difference images each adds
 MOTION_KINDS = {"none": 0, "previous": 1, "ends": 2, "both": 3}
+#: patch embeddings: ViT's single projection, a narrow conv stack, a wider CNN (hybrid)
+STEMS = ("linear", "conv", "cnn")
+#: what the classification head reads
+POOLS = ("cls", "cls+mean")
+#: channel widths of the ``cnn`` stem's stride-2 stages before the last (projecting) one
+CNN_WIDTHS = (32, 64, 64)
 
 
 def with_motion(video: torch.Tensor, motion: str) -> torch.Tensor:
@@ -59,10 +65,18 @@ class VcmConfig:
     #: TimeSformer) or ``conv`` (a stride-2 3x3 convolution stack to the same grid, after
     #: Xiao et al. 2021, "Early convolutions help transformers see better")
     stem: str = "conv"
+    #: what the head reads: ``cls`` (the CLS token, as in TimeSformer) or ``cls+mean`` (the
+    #: CLS token plus the mean of every patch token, a global-average-pool shortcut that
+    #: gives each token a direct gradient from the loss)
+    pool: str = "cls"
 
     def __post_init__(self) -> None:
         if self.motion not in MOTION_KINDS:
             raise ValueError(f"motion must be one of {', '.join(MOTION_KINDS)}, got {self.motion!r}")
+        if self.stem not in STEMS:
+            raise ValueError(f"stem must be one of {', '.join(STEMS)}, got {self.stem!r}")
+        if self.pool not in POOLS:
+            raise ValueError(f"pool must be one of {', '.join(POOLS)}, got {self.pool!r}")
 
     @property
     def motion_kinds(self) -> int:
@@ -171,18 +185,23 @@ class DividedBlock(nn.Module):
 
 
 def conv_stem_widths(cfg: VcmConfig) -> list[int]:
-    """Channel widths of the convolutional stem: input, then one per stride-2 stage."""
+    """Channel widths of a convolutional stem: input, then one per stride-2 stage before
+    the last one (which projects to ``cfg.dim``). ``conv`` doubles from 16 up to dim / 2;
+    ``cnn`` is a small CNN's 32-64-64 (its last width repeated for larger patches)."""
     stages = int(math.log2(cfg.patch))
-    widths = [cfg.in_channels] + [max(16, cfg.dim // 2 ** (stages - 1 - i)) for i in range(stages - 1)]
-    return widths
+    if cfg.stem == "cnn":
+        hidden = [CNN_WIDTHS[min(i, len(CNN_WIDTHS) - 1)] for i in range(stages - 1)]
+    else:
+        hidden = [max(16, cfg.dim // 2 ** (stages - 1 - i)) for i in range(stages - 1)]
+    return [cfg.in_channels, *hidden]
 
 
 def make_stem(cfg: VcmConfig) -> nn.Module:
     """The patch embedding: frames (N, C, H, W) -> (N, dim, H / patch, W / patch)."""
     if cfg.stem == "linear":
         return nn.Conv2d(cfg.in_channels, cfg.dim, kernel_size=cfg.patch, stride=cfg.patch)
-    if cfg.stem != "conv":
-        raise ValueError(f"stem must be 'linear' or 'conv', got {cfg.stem!r}")
+    if cfg.stem not in STEMS:
+        raise ValueError(f"stem must be one of {', '.join(STEMS)}, got {cfg.stem!r}")
     if cfg.patch & (cfg.patch - 1) or cfg.patch < 4:
         raise ValueError(f"a conv stem needs a power-of-two patch of at least 4, got {cfg.patch}")
     widths = conv_stem_widths(cfg)
@@ -267,6 +286,8 @@ class TimeSformer(nn.Module):
         x, cls = self.embed_drop(x), self.embed_drop(cls)
         for block in self.blocks:
             cls, x = block(cls, x)
+        if self.cfg.pool == "cls+mean":
+            return self.head(self.norm(cls[:, 0] + x.mean(dim=(1, 2))))
         return self.head(self.norm(cls[:, 0]))
 
 
@@ -289,7 +310,7 @@ def count_flops(cfg: VcmConfig, frames: int | None = None, image_size: int | Non
     g = side // cfg.patch
     n, d, h = g * g, cfg.dim, int(cfg.dim * cfg.mlp_ratio)
     tokens = t * n
-    if cfg.stem == "conv":
+    if cfg.stem != "linear":
         flops = 0
         widths = [*conv_stem_widths(cfg), d]
         for i, (a, b) in enumerate(itertools.pairwise(widths)):
@@ -313,6 +334,8 @@ def count_flops(cfg: VcmConfig, frames: int | None = None, image_size: int | Non
     per_block += 8 * (tokens + 1) * d + 2 * (tokens + 1) * (2 * d * h) + 8 * (tokens + 1) * h  # MLP
     per_block += (tokens + 1) * d  # MLP residual
     flops += cfg.depth * per_block
+    if cfg.pool == "cls+mean":
+        flops += tokens * d + d  # the mean over the patch tokens, added to the CLS token
     flops += 8 * d + 2 * d * cfg.num_classes  # final norm and head on the CLS token
     return int(flops)
 

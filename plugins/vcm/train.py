@@ -56,6 +56,9 @@ class TrainSettings:
     epochs: int = 60
     batch_size: int = 8
     lr: float = 3e-4  # the paper's 5e-4 was for batch 32; 1e-3 stalled the conv stem at chance
+    #: the patch embedding (stem) learns at ``lr * stem_lr_scale``: a small CNN learns well
+    #: at several times the rate that keeps the attention blocks stable
+    stem_lr_scale: float = 1.0
     weight_decay: float = 0.05
     warmup_epochs: int = 3
     label_smoothing: float = 0.1
@@ -76,6 +79,27 @@ def lr_factor(step: int, total: int, warmup: int) -> float:
         return (step + 1) / warmup
     progress = (step - warmup) / max(1, total - warmup)
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def param_groups(model: TimeSformer, settings: TrainSettings) -> list[dict]:
+    """AdamW groups: weight decay on matrices and kernels only (not norms, biases, the
+    CLS token or the embeddings); the stem's at ``stem_lr_scale`` times the rate. The
+    first group is the attention blocks' weights, whose rate the history records."""
+    groups: dict[tuple[bool, bool], list] = {(s, d): [] for s in (False, True) for d in (True, False)}
+    for name, p in model.named_parameters():
+        decays = p.ndim >= 2 and "embed" not in name.split(".")[-1]
+        groups[(name.startswith("patch_embed."), decays)].append(p)
+    out = []
+    for (stem, decays), params in groups.items():
+        if params:
+            out.append(
+                {
+                    "params": params,
+                    "weight_decay": settings.weight_decay if decays else 0.0,
+                    "lr_scale": settings.stem_lr_scale if stem else 1.0,
+                }
+            )
+    return out
 
 
 class Clips:
@@ -197,14 +221,7 @@ def train(
     val_clips = Clips(val_items, cfg, cache, loaded)
 
     model = TimeSformer(cfg)
-    decay = [p for nme, p in model.named_parameters() if p.ndim >= 2 and "embed" not in nme.split(".")[-1]]
-    no_decay = [
-        p for nme, p in model.named_parameters() if not (p.ndim >= 2 and "embed" not in nme.split(".")[-1])
-    ]
-    opt = torch.optim.AdamW(
-        [{"params": decay, "weight_decay": settings.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
-        lr=settings.lr,
-    )
+    opt = torch.optim.AdamW(param_groups(model, settings), lr=settings.lr)
     steps_per_epoch = math.ceil(len(train_clips) / settings.batch_size)
     total_steps = steps_per_epoch * settings.epochs
     warmup = steps_per_epoch * settings.warmup_epochs
@@ -255,7 +272,7 @@ def train(
         losses = []
         for b in range(steps_per_epoch):
             for g in opt.param_groups:
-                g["lr"] = settings.lr * lr_factor(state["step"], total_steps, warmup)
+                g["lr"] = settings.lr * g["lr_scale"] * lr_factor(state["step"], total_steps, warmup)
             idx = order[b * settings.batch_size : (b + 1) * settings.batch_size]
             x, y = train_clips.batch(idx, cfg, settings.normalisation, rng, settings.augment)
             loss = F.cross_entropy(model(x), y, label_smoothing=settings.label_smoothing)
