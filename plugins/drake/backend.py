@@ -166,7 +166,7 @@ class DrakeSimBackend(Component):
     # ----------------------------------------------------------------- playback
 
     def _play_plan(self, plan: Plan, scene: DetectedScene) -> Run:
-        parts = parts_of(scene)
+        parts = parts_of(scene, self.cell.table.height)
         world = _World(self.cell, parts, self.meshcat)
         held: tuple[int, RigidTransform] | None = None
         notes: list[str] = []

@@ -2,10 +2,10 @@
 
 Objects are rebuilt in the robot base frame from the catalogue (:mod:`mlmd.shapes`):
 
-* a dragged object is its outline extruded from the table (or whatever it stands on) up
-  to its top face, ``DetectedObject.position`` being the top face's centre and
-  ``height`` the detector's measured height (the catalogue height when it reports 0);
-  collision uses the outline's convex hull;
+* a dragged object is its outline extruded from what it stands on (a container's floor
+  under its centre, or the table) up to its top face, ``DetectedObject.position`` being
+  the top face's centre (:func:`mlmd.standing.standing_heights`); collision uses the outline's convex
+  hull;
 * a container (base object; the detector reports height 0 for these) is an open tray:
   a floor ``CONTAINER_FLOOR_M`` thick and four walls of the catalogue height, ``wall``
   thick, around its footprint's bounding rectangle.
@@ -65,30 +65,22 @@ def add_table(plant: MultibodyPlant, cell: CellConfig) -> None:
     plant.RegisterVisualGeometry(world, X, box, "table_visual", np.array([0.75, 0.7, 0.6, 1.0]))
 
 
-def object_height(obj: DetectedObject) -> float:
-    """The object's height: measured for dragged objects, the catalogue's when 0 (containers)."""
-    return obj.height if obj.height > 0 else shape_of(obj.class_name).height
-
-
-def object_bottom_z(obj: DetectedObject) -> float:
-    """The z of the surface the object stands on (its top face minus its measured height)."""
-    return obj.position[2] - obj.height
-
-
-def object_parts(obj: DetectedObject, name: str, position=None, yaw: float | None = None) -> list[Part]:
-    """The collision shapes of ``obj`` in the base frame, at its detected pose or at
-    (``position``, ``yaw``) when given (``position`` = top-face centre, as detected)."""
+def object_parts(
+    obj: DetectedObject, name: str, height: float, position=None, yaw: float | None = None
+) -> list[Part]:
+    """The collision shapes of ``obj`` in the base frame, ``height`` tall (see
+    :func:`mlmd.standing.standing_heights`), at its detected pose or at (``position``, ``yaw``) when
+    given (``position`` = top-face centre, as detected)."""
     shape = shape_of(obj.class_name)
     x, y, z_top = obj.position if position is None else position
     yaw = obj.yaw if yaw is None else yaw
-    bottom = z_top - (obj.height if shape.container else object_height(obj))
+    bottom = z_top - (obj.height if shape.container else height)
     R = RotationMatrix.MakeZRotation(yaw)
     if shape.container:
         return [
             Part(f"{name}_{i}", s, RigidTransform(R, [x, y, bottom]) @ X)
             for i, (s, X) in enumerate(container_pieces(shape))
         ]
-    height = object_height(obj)
     solid = extruded(shape, 0.0, height, name)
     return [Part(name, solid, RigidTransform(R, [x, y, bottom]))]
 

@@ -346,7 +346,7 @@ def simulate(
 ) -> Run:
     """Run ``plan`` in the dynamic cell rebuilt from ``scene`` until done or ``stop`` is set."""
     layout = timeline(plan, home(cell.robot))
-    world = DynamicCell(cell, parts_of(scene), layout, meshcat)
+    world = DynamicCell(cell, parts_of(scene, cell.table.height), layout, meshcat)
     if realtime_factor > 0:
         world.simulator.set_target_realtime_rate(realtime_factor)
     world.simulator.Initialize()

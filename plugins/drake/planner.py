@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from mlmd_plugins.drake.cell import build_robot_diagram, extruded, object_height, object_parts, surface_below
+from mlmd_plugins.drake.cell import build_robot_diagram, extruded, object_parts, surface_below
 from mlmd_plugins.drake.ik import TcpIk
 from mlmd_plugins.drake.paths import connect
 from mlmd_plugins.drake.robot import home, joint_limits, speed_limits
@@ -38,6 +38,7 @@ from mlmd.components import Component, ComponentContext, StageError
 from mlmd.config import CellConfig, ConfigError
 from mlmd.model import ActionSequence, DetectedScene, GripperCommand, JointTrajectory, Move, PickPlace, Plan
 from mlmd.shapes import shape_of
+from mlmd.standing import standing_heights
 
 #: the carried part's collision bottom sits this far above its real bottom.
 CARRY_MARGIN_M = 0.008
@@ -158,6 +159,7 @@ class _Job:
         self.cell = planner.cell
         # current (top-face centre, yaw) of every object; updated as steps move them
         self.where = {i: (np.array(o.position, float), o.yaw) for i, o in enumerate(scene.objects)}
+        self.heights = standing_heights(scene, self.cell.table.height)
         self.items: list = []
         self.min_clearance = math.inf
         self.timings: dict[str, float] = {"ik_s": 0.0, "paths_s": 0.0, "timing_s": 0.0, "checks_s": 0.0}
@@ -174,7 +176,7 @@ class _Job:
         obj = self.scene.objects[i]
         position, yaw = self.where[i]
         world = self.p.plant.world_body()
-        for part in object_parts(obj, f"object_{i}", position, yaw):
+        for part in object_parts(obj, f"object_{i}", self.heights[i], position, yaw):
             self.p.checker.AddCollisionShapeToBody(self._group(i), world, part.shape, part.pose)
 
     def _remove_object(self, i: int) -> None:
@@ -186,7 +188,7 @@ class _Job:
         position, yaw = self.where[i]
         X_WO = RigidTransform(RotationMatrix.MakeZRotation(yaw), position)
         X_FO = self.p.flange_pose(q_grasp).inverse() @ X_WO
-        solid = extruded(shape_of(obj.class_name), CARRY_MARGIN_M - object_height(obj), 0.0, f"carried_{i}")
+        solid = extruded(shape_of(obj.class_name), CARRY_MARGIN_M - self.heights[i], 0.0, f"carried_{i}")
         self.p.checker.AddCollisionShapeToBody("carried", self.p.handles.flange, solid, X_FO)
         return self.p.tcp_pose(q_grasp).inverse() @ X_WO
 
@@ -199,7 +201,7 @@ class _Job:
             for k, o in enumerate(self.scene.objects)
             if shape_of(o.class_name).container and k != i
         ]
-        z = surface_below(x, y, self.cell.table.height, containers) + object_height(self.scene.objects[i])
+        z = surface_below(x, y, self.cell.table.height, containers) + self.heights[i]
         self.where[i] = (np.array([x, y, z]), _yaw(X_WO.rotation()))
 
     # steps

@@ -12,7 +12,7 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from mlmd_plugins.drake.cell import container_pieces, extruded, object_height
+from mlmd_plugins.drake.cell import container_pieces, extruded
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RigidBody
@@ -20,6 +20,7 @@ from pydrake.multibody.tree import RigidBody
 from mlmd.goals import point_in_polygon
 from mlmd.model import DetectedScene, Pose
 from mlmd.shapes import shape_of
+from mlmd.standing import standing_heights
 
 #: how far the cup's lip may be from a part's top face and still seal
 SEAL_TOLERANCE_M = 0.006
@@ -56,17 +57,13 @@ class Run:
     notes: tuple[str, ...]
 
 
-def parts_of(scene: DetectedScene) -> list[PartState]:
-    """One state per detected object, where the detector saw it."""
+def parts_of(scene: DetectedScene, table_z: float) -> list[PartState]:
+    """One state per detected object, where the detector saw it, standing on what is
+    under it (:func:`standing_heights`)."""
+    heights = standing_heights(scene, table_z)
     return [
-        PartState(
-            o.class_name,
-            np.array(o.position, float),
-            o.yaw,
-            object_height(o),
-            shape_of(o.class_name).container,
-        )
-        for o in scene.objects
+        PartState(o.class_name, np.array(o.position, float), o.yaw, h, shape_of(o.class_name).container)
+        for o, h in zip(scene.objects, heights, strict=True)
     ]
 
 

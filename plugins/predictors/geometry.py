@@ -45,11 +45,6 @@ def wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-def object_height(obj: DetectedObject) -> float:
-    """The measured height; the catalogue's when the detector reports none."""
-    return obj.height if obj.height > 0 else shape_of(obj.class_name).height
-
-
 def object_bottom(obj: DetectedObject) -> float:
     """The z of what the object stands on (its top face less its measured height)."""
     return obj.position[2] - obj.height

@@ -44,6 +44,7 @@ from mlmd.model import (
     PromptSegment,
     SegmentKind,
 )
+from mlmd.standing import standing_heights
 
 from .geometry import (
     RELEASE_GAP_M,
@@ -52,7 +53,6 @@ from .geometry import (
     container_slots,
     free_spot,
     hulls_overlap,
-    object_height,
     surface_under,
     tcp_pose,
     wrap,
@@ -90,6 +90,7 @@ class _Steps:
             for i, o in enumerate(scene.objects)
         }
         self.steps: list[PickPlace] = []
+        self.heights = standing_heights(scene, table_z)
 
     def objects_now(self) -> list[DetectedObject]:
         """The scene's objects at their current places (for surfaces and containers)."""
@@ -111,7 +112,7 @@ class _Steps:
         now = self.at[i]
         others = [o for k, o in enumerate(self.objects_now()) if k != i]
         surface = surface_under(x, y, others, self.table_z)
-        height = object_height(obj)
+        height = self.heights[i]
         pick = tcp_pose(now.x, now.y, now.top, now.yaw)
         place = tcp_pose(x, y, surface + height + RELEASE_GAP_M, yaw)
         self.steps.append(PickPlace(i, obj.class_name, pick, place, target))
