@@ -169,3 +169,25 @@ def test_a_synthetic_frame_without_depth(lighting: str, table_kind: str) -> None
     # the pixel centre is the position's projection
     u, v, _ = project(np.array([scene.objects[0].position]), k, pose)[0]
     assert scene.objects[0].pixel_centre == pytest.approx((u, v), abs=1e-6)
+
+
+def _shadow(capture: SceneCapture, prism: Prism, factor: float = 0.55) -> SceneCapture:
+    """The demonstrator's hand's shadow: everything on one side of a line through the
+    object's centre (soft-edged), the table, the container and the object alike, darker."""
+    u, v, _ = project(np.array([[prism.x, prism.y, prism.top]]), capture.intrinsics, capture.camera_pose)[0]
+    h, w = capture.rgb.shape[:2]
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+    side = np.clip(((uu - u) + 0.6 * (vv - v)) / 4.0 + 0.5, 0.0, 1.0)  # 0 lit .. 1 shaded
+    gain = 1.0 - (1.0 - factor) * side
+    rgb = np.clip(capture.rgb * gain[..., None], 0, 255).astype(np.uint8)
+    return dataclasses.replace(capture, rgb=rgb)
+
+
+@pytest.mark.parametrize("name", ["letter_e", "flower", "square"])
+def test_a_shadow_across_an_object_in_a_container_keeps_its_class(name: str) -> None:
+    # a shadow halves the top face's brightness: the lit part alone is another shape, the
+    # silhouette's geometry still gives the top face
+    container = Prism("white_container", 0.40, 0.05, 0.1, colour=(235, 235, 230))
+    part = Prism(name, 0.40, 0.05, 0.3, colour=(230, 110, 20), z=shape_of("white_container").floor)
+    scene = detector().detect(depthless(_shadow(draw_scene([container, part]), part)))
+    assert sorted(o.class_name for o in scene.objects) == sorted([name, "white_container"])

@@ -51,3 +51,34 @@ def test_grounding_by_appearance_then_by_place_then_asks() -> None:
         ground(_obj("white_container", 0.40, 0.0), twins, "base object")
     with pytest.raises(StageError, match="is not in the scene"):
         ground(_obj("hexagon", 0.4, 0.0), twins, "dragged object")
+
+
+def _key(kind: KeyFrameKind, *objects: DetectedObject) -> KeyFrame:
+    return KeyFrame(0, 0.0, kind, np.zeros((4, 4, 3), np.uint8), objects)
+
+
+def test_pick_in_order_reads_its_stops_though_the_hand_hides_a_container_or_misleads_the_class() -> None:
+    from mlmd_plugins.tasks.templates import PickInOrderRestore
+
+    from mlmd.model import ObservedDemo
+
+    home, first, second = (
+        _obj("white_container", *xy) for xy in ((0.40, 0.10), (0.30, -0.10), (0.50, -0.10))
+    )
+    part = "letter_e"
+    start = _key(KeyFrameKind.START, home, first, second, _obj(part, 0.40, 0.10))
+    # in the first pause the hand covers the container the part was put in
+    at_first = _key(KeyFrameKind.PAUSE, home, second, _obj(part, 0.30, -0.10))
+    # in the second, the hand's shadow makes the part read as another letter
+    at_second = _key(KeyFrameKind.PAUSE, home, first, second, _obj("letter_g", 0.50, -0.10))
+    end = _key(KeyFrameKind.END, home, first, second, _obj(part, 0.40, 0.10))
+    observed = ObservedDemo(None, (start, at_first, at_second, end))  # type: ignore[arg-type]
+    obj, stops = PickInOrderRestore().stops(observed)
+    assert obj.class_name == part
+    assert stops == [first, second]
+    # two dragged objects in a frame, neither of the part's class: that stop is not read
+    crowded = _key(
+        KeyFrameKind.PAUSE, home, first, second, _obj("letter_g", 0.50, -0.10), _obj("round", 0.2, 0)
+    )
+    with pytest.raises(StageError, match="read 2 stops"):
+        PickInOrderRestore().stops(ObservedDemo(None, (start, at_first, crowded, end)))  # type: ignore[arg-type]

@@ -114,14 +114,45 @@ def _one(
     templates: Sequence[Template],
     job: ColourDetection,
 ) -> DetectedObject | None:
-    """Classify and place one blob: guess a height, classify, redo at the class's height."""
+    """Classify and place one blob. A dragged object's top face is read two ways, by its
+    brightness and by its silhouette's geometry, and the one closer to a catalogue shape
+    wins: a shadow across the top (the demonstrator's hand) defeats the first, sides that
+    differ from the table too little in colour defeat the second."""
     if not templates:
         return None
+    readings = [_classified(blob, top, capture, image, z0, table_grey, templates, job) for top in _tops(blob)]
+    found = [r for r in readings if r is not None]
+    if not found:
+        return None
+    match, m, features = min(found, key=lambda r: r[0].distances[r[0].class_name])
+    if match.score < job.min_score or match.distances[match.class_name] > job.max_distance:
+        return None
+    if blob.container and not _container_sized(features, match.class_name, templates):
+        return None
+    category = category_of(job.cell.classes, match.class_name)
+    if (category == Category.BASE) != blob.container:  # a container blob holds a container
+        return None
+    return geometry.detected_object(
+        m, match.class_name, category, match.score, capture, z0, job.geometry, _box(blob)
+    )
+
+
+def _classified(
+    blob: Blob,
+    top_of,
+    capture: SceneCapture,
+    image: np.ndarray,
+    z0: float,
+    table_grey: float,
+    templates: Sequence[Template],
+    job: ColourDetection,
+):
+    """(match, measurement, features) of a blob whose top face ``top_of`` finds; the height
+    is guessed, the blob classified, then measured again at its class's height."""
     height = max(shape_of(t.class_name).height for t in templates) if blob.container else _FIRST_GUESS_HEIGHT
-    box = tuple(float(v) for v in blob.box())
-    match = m = None
+    box = _box(blob)
     for _ in range(2):
-        top = _top_face(blob, capture, image, z0, height)
+        top = top_of(blob, capture, image, z0, height)
         m = measure_flat(
             top, blob.offset, z0 + height, height, capture, table_grey, box, job.geometry.shape_resolution
         )  # type: ignore[arg-type]
@@ -135,17 +166,7 @@ def _one(
         if abs(class_height - height) < 1e-4:
             break
         height = class_height
-    assert match is not None and m is not None
-    if match.score < job.min_score or match.distances[match.class_name] > job.max_distance:
-        return None
-    if blob.container and not _container_sized(features, match.class_name, templates):
-        return None
-    category = category_of(job.cell.classes, match.class_name)
-    if (category == Category.BASE) != blob.container:  # a container blob holds a container
-        return None
-    return geometry.detected_object(
-        m, match.class_name, category, match.score, capture, z0, job.geometry, box
-    )  # type: ignore[arg-type]
+    return match, m, features
 
 
 def _container_sized(features: np.ndarray, class_name: str, templates: Sequence[Template]) -> bool:
@@ -155,9 +176,22 @@ def _container_sized(features: np.ndarray, class_name: str, templates: Sequence[
     return _CONTAINER_SIZE[0] <= float(features[0]) / mean <= _CONTAINER_SIZE[1]
 
 
-def _top_face(blob: Blob, capture: SceneCapture, image: np.ndarray, z0: float, height: float) -> np.ndarray:
-    if blob.container:
-        return swept_top(blob.mask, blob.offset, z0, height, capture)
+def _box(blob: Blob) -> tuple[float, float, float, float]:
+    x1, y1, x2, y2 = blob.box()
+    return float(x1), float(y1), float(x2), float(y2)
+
+
+def _tops(blob: Blob):
+    """The ways to find a blob's top face: a container's by geometry (its walls are its own
+    colour), a dragged object's by brightness or by geometry."""
+    return (_swept_top,) if blob.container else (_lit_top, _swept_top)
+
+
+def _swept_top(blob: Blob, capture: SceneCapture, image: np.ndarray, z0: float, height: float) -> np.ndarray:
+    return swept_top(blob.mask, blob.offset, z0, height, capture)
+
+
+def _lit_top(blob: Blob, capture: SceneCapture, image: np.ndarray, z0: float, height: float) -> np.ndarray:
     x0, y0 = blob.offset
     h, w = blob.mask.shape
     return bright_top(blob.mask, image[y0 : y0 + h, x0 : x0 + w])

@@ -304,11 +304,14 @@ class PickInOrderRestore(TaskTemplate):
                 f"pick in order: the demo's first frame should show one dragged object, not {len(dragged)}"
             )
         obj = dragged[0]
-        home = container_holding(obj, observed.start.objects)
+        # the containers stay put in this task: the first frame's, which the hand does not
+        # hide, are the ones the object stops in (in a pause the hand may cover one)
+        containers = [o for o in observed.start.objects if o.category == Category.BASE]
+        home = container_holding(obj, containers)
         stops: list[DetectedObject] = []
         for frame in (*observed.pauses(), observed.end):
-            seen = [o for o in frame.objects if o.class_name == obj.class_name]
-            holder = container_holding(seen[0], frame.objects) if seen else None
+            seen = self._dragged_in(frame.objects, obj.class_name)
+            holder = container_holding(seen, containers) if seen is not None else None
             if holder is None or (stops and float(np.linalg.norm(xy(holder) - xy(stops[-1]))) < 0.02):
                 continue
             if home is not None and not stops and float(np.linalg.norm(xy(holder) - xy(home))) < 0.02:
@@ -322,6 +325,16 @@ class PickInOrderRestore(TaskTemplate):
                 "(at each stop, let go and hold still a moment)"
             )
         return obj, stops[:2]
+
+    @staticmethod
+    def _dragged_in(objects: Sequence[DetectedObject], class_name: str) -> DetectedObject | None:
+        """The dragged object in a key frame: of its class, or the only dragged object seen
+        (under the hand's shadow its outline can read as a neighbouring class)."""
+        dragged = [o for o in objects if o.category == Category.DRAGGED]
+        same = [o for o in dragged if o.class_name == class_name]
+        if same:
+            return same[0]
+        return dragged[0] if len(dragged) == 1 else None
 
     def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt:
         obj, (first, second) = self.stops(observed)
