@@ -7,7 +7,7 @@ import json
 
 import pytest
 from mlmd_plugins.vcm import training_items
-from mlmd_plugins.vcm.bench import run_bench, setup_bench
+from mlmd_plugins.vcm.bench import run_bench, setup_bench, threshold_sweep
 from mlmd_plugins.vcm.model import VcmConfig
 from mlmd_plugins.vcm.toy import write_toy_dataset
 from mlmd_plugins.vcm.train import TrainSettings, train
@@ -44,6 +44,9 @@ def test_bench_reports_accuracy_by_lighting_size_and_latency(weights, tmp_path, 
         assert (
             0.0 <= t["held_for_operator"] <= 1.0 and t["wrong_and_not_held"] <= 1.0 - t["held_for_operator"]
         )
+        sweep = {r["threshold"]: r for r in t["threshold_sweep"]}
+        assert sweep[0.6]["held"] == round(t["held_for_operator"] * t["videos"])
+        assert sweep[0.6]["wrong_and_not_held"] == round(t["wrong_and_not_held"] * t["videos"])
     assert report["model"]["parameters"] > 0 and report["model"]["flops"] > 0
     assert report["paper"]["parameters"] == pytest.approx(121.4e6)
     lat = report["latency"]
@@ -59,3 +62,13 @@ def test_bench_refuses_to_train_on_its_test_set(tmp_path, capsys):
     args.quiet = True
     assert run_bench(args) == 2
     assert "same dataset" in capsys.readouterr().err
+
+
+def test_threshold_sweep_counts_held_and_wrong_unheld_demos():
+    conf = [0.95, 0.65, 0.55, 0.45, 0.75]
+    right = [True, False, True, False, False]
+    rows = {r["threshold"]: (r["held"], r["wrong_and_not_held"]) for r in threshold_sweep(conf, right)}
+    assert rows[0.5] == (1, 2)  # 0.45 held; 0.65 and 0.75 wrong and acted on
+    assert rows[0.6] == (2, 2)
+    assert rows[0.7] == (3, 1)
+    assert rows[0.9] == (4, 0)

@@ -19,6 +19,8 @@ from pathlib import Path
 
 PAPER = {"parameters": 121.4e6, "flops": 590e9, "latency_ms": [352.2, 643.4], "gpu": "NVIDIA 3060Ti"}
 REGIMES = {"S": 10, "N": 40}
+#: confidence thresholds the report tables, for choosing the cell's jobs.min_task_confidence
+SWEEP = (0.5, 0.6, 0.7, 0.8, 0.9)
 
 
 def setup_bench(parser: argparse.ArgumentParser) -> None:
@@ -92,8 +94,24 @@ def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6) -
     res["held_for_operator"] = float((~sure).mean())
     res["not_held_accuracy"] = float(right[sure].mean()) if sure.any() else None
     res["wrong_and_not_held"] = float((sure & ~right).mean())
+    res["threshold_sweep"] = threshold_sweep(conf, right)
     # ECE and NLL here are of the calibrated probabilities (the *_calibrated keys repeat them)
     return res
+
+
+def threshold_sweep(confidence, right, thresholds=SWEEP) -> list[dict]:
+    """For each threshold: how many demos the runner would hold for the operator (top
+    probability below it) and how many it would act on wrongly (sure, but wrong)."""
+    import numpy as np
+
+    conf, ok = np.asarray(confidence), np.asarray(right, dtype=bool)
+    rows = []
+    for t in thresholds:
+        sure = conf >= t
+        rows.append(
+            {"threshold": t, "held": int((~sure).sum()), "wrong_and_not_held": int((sure & ~ok).sum())}
+        )
+    return rows
 
 
 def latency(classifier, video: Path, runs: int) -> dict:
@@ -236,6 +254,14 @@ def format_report(report: dict) -> str:
             lines.append(
                 f"  at confidence >= {t['threshold']:.2f}: {held:.0%} held for the operator, "
                 f"{rest:.1%} right of the rest, {wrong:.1%} wrong unheld"
+            )
+        if t.get("threshold_sweep"):
+            lines.append(
+                f"  held / wrong unheld of {t['videos']}: "
+                + ", ".join(
+                    f"{r['threshold']:.1f}: {r['held']}/{r['wrong_and_not_held']}"
+                    for r in t["threshold_sweep"]
+                )
             )
         lines.append(
             "  recall: " + ", ".join(f"{k} {v:.0%}" for k, v in t["recall"].items() if v is not None)
