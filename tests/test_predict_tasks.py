@@ -174,7 +174,7 @@ def judge(case: Case, steps) -> bool:
 
     objects = {o.id: o for o in case.objects}
     view = SimpleNamespace(by_id=lambda i: SimpleNamespace(placed=lambda: objects[i]))
-    truth = SimpleNamespace(goals=case.goals, current_scene=view)
+    truth = SimpleNamespace(goals=case.goals, current_scene=view, scene_moved=False)  # the strict judgement
     final, releases = play(case, steps)
     return succeeded(truth, final, releases)
 

@@ -120,3 +120,30 @@ def test_synthetic_sources_render_then_read(cell, tmp_path):
     empty.mkdir()
     with pytest.raises(StageError, match=r"options\.task"):
         SyntheticSceneSource(context).capture(JobRequest("j2", empty, options={"seed": 1}))
+
+
+def test_a_visit_to_a_look_alike_container_counts_once_the_scene_has_moved(task6):
+    import dataclasses
+
+    _, truth = task6
+    scene = truth.current_scene
+    item = next(o for o in scene.objects if o.category == "dragged")
+    first, second, home = (scene.by_id(c) for c in truth.container_order)
+    spare = next(
+        o for o in scene.objects if o.class_name.endswith("container") and o.id not in truth.container_order
+    )
+    # make the spare container look like the first stop (containers of a class look alike)
+    objects = tuple(
+        dataclasses.replace(o, class_name=first.class_name) if o.id == spare.id else o for o in scene.objects
+    )
+    moved = dataclasses.replace(truth, current_scene=dataclasses.replace(scene, objects=objects))
+
+    def visits(*containers):
+        return [(item.id, (c.position[0], c.position[1], 0.0)) for c in containers]
+
+    final = {item.id: (home.position[0], home.position[1], 0.0)}
+    assert succeeded(moved, final, visits(spare, second, home))
+    assert not succeeded(moved, final, visits(home, second, home))  # home is no stop
+    unmoved = dataclasses.replace(moved, scene_moved=False)  # places tell look-alikes apart
+    assert not succeeded(unmoved, final, visits(spare, second, home))
+    assert succeeded(unmoved, final, visits(first, second, home))

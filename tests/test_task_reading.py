@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from mlmd_plugins.tasks.reading import container_holding, ground, moved_between
@@ -82,3 +84,33 @@ def test_pick_in_order_reads_its_stops_though_the_hand_hides_a_container_or_misl
     )
     with pytest.raises(StageError, match="read 2 stops"):
         PickInOrderRestore().stops(ObservedDemo(None, (start, at_first, crowded, end)))  # type: ignore[arg-type]
+
+
+def test_pick_in_order_never_grounds_a_stop_in_the_container_the_object_starts_in() -> None:
+    from mlmd_plugins.tasks.templates import PickInOrderRestore
+
+    from mlmd.model import JobRequest, ObservedDemo
+
+    # the demo (before the scene was rearranged): home white, stops black then white
+    d_home, d_first, d_second = (
+        _obj("white_container", 0.30, 0.10),
+        _obj("black_container", 0.40, -0.10),
+        _obj("white_container", 0.50, 0.10),
+    )
+    frames = (
+        _key(KeyFrameKind.START, d_home, d_first, d_second, _obj("round", 0.30, 0.10)),
+        _key(KeyFrameKind.PAUSE, d_home, d_first, d_second, _obj("round", 0.40, -0.10)),
+        _key(KeyFrameKind.PAUSE, d_home, d_first, d_second, _obj("round", 0.50, 0.10)),
+        _key(KeyFrameKind.END, d_home, d_first, d_second, _obj("round", 0.30, 0.10)),
+    )
+    # now: the home container stands where the second stop was shown, the other white elsewhere
+    home, first, second = (
+        _obj("white_container", 0.49, 0.11),
+        _obj("black_container", 0.40, -0.10),
+        _obj("white_container", 0.30, -0.20),
+    )
+    scene = _scene(home, first, second, _obj("round", 0.49, 0.11))
+    observed = ObservedDemo(None, frames)  # type: ignore[arg-type]
+    prompt = PickInOrderRestore().fill(observed, scene, JobRequest("j", Path("/tmp")))
+    images = [s.object_index for s in prompt.segments if s.kind == "object_image"]
+    assert images == [3, 1, 2]  # the round, the black stop, the white that is not home

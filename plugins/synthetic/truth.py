@@ -243,10 +243,26 @@ def _visits_met(truth: GroundTruth, releases: Sequence[tuple[int, tuple[float, f
         if ident != goal.object_id or goal.target_id is None:
             continue
         obj = truth.current_scene.by_id(ident).placed().moved(x, y, yaw)
-        host = truth.current_scene.by_id(goal.target_id).placed()
-        if inside(obj.outline(), host.inner_outline()):
+        if any(inside(obj.outline(), host.placed().inner_outline()) for host in _visit_hosts(truth, goal)):
             pending.pop(0)
     return not pending
+
+
+def _visit_hosts(truth: GroundTruth, goal: Goal) -> list[ObjectTruth]:
+    """The containers that meet a visit goal: its target and, once the scene has been
+    rearranged, every container of the target's class but the object's own home. The
+    prompt shows a container by its image and containers of one class look alike, so
+    after a rearrangement no reading of the demo can tell such look-alikes apart; in an
+    unmoved scene their places do, and only the target counts."""
+    target = truth.current_scene.by_id(goal.target_id)
+    if not truth.scene_moved:
+        return [target]
+    home = {g.target_id for g in truth.goals if g.kind == "inside" and g.object_id == goal.object_id}
+    return [
+        o
+        for o in truth.current_scene.objects
+        if o.id == target.id or (o.class_name == target.class_name and o.id not in home)
+    ]
 
 
 def placement_error(truth: GroundTruth, final: Mapping[int, tuple[float, float, float]]) -> float:

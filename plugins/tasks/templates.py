@@ -339,8 +339,11 @@ class PickInOrderRestore(TaskTemplate):
     def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt:
         obj, (first, second) = self.stops(observed)
         d = ground(obj, scene, "dragged object")
-        a = ground(first, scene, "first container")
-        b = ground(second, scene, "second container", exclude=(a,))
+        # the stops are other containers than the one the object starts in (a look-alike)
+        home = container_holding(scene.objects[d], scene.objects)
+        away = (scene.objects.index(home),) if home is not None else ()
+        a = ground(first, scene, "first container", exclude=away)
+        b = ground(second, scene, "second container", exclude=(a, *away))
         segments = (
             text("Put the "), object_image(scene, d), text(" into "), object_image(scene, a), text(", then "),
             object_image(scene, b), text(", finally restore it into its initial container."),
