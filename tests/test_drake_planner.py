@@ -196,3 +196,27 @@ def test_descents_are_vertical_lines_within_tolerance(planner, cell):
         stray = np.linalg.norm(move.tcp_positions[:, :2] - target[:2], axis=1)
         assert np.max(stray) < DESCENT_TOLERANCE_M + 5e-4, f"{move.phase} strays {np.max(stray) * 1e3:.1f} mm"
         assert np.max(stray[[0, -1]]) < 1e-3  # exact at the ends
+
+
+def test_a_part_lying_against_a_container_wall_is_lifted_out(planner, cell):
+    # the demonstrator left it touching the wall; detection puts it 1 mm into it
+    import dataclasses
+
+    from mlmd.shapes import shape_of
+
+    box = make_object(cell, "white_container", 0.42, 0.10, 0.0)
+    inner = float(shape_of("white_container").inner_outline()[:, 0].max())
+    r = float(shape_of("flower").outline[:, 0].max())  # a petal towards the wall, the tool clear of it
+    x = 0.42 + inner - r + 0.001
+    h = shape_of("flower").height + shape_of("white_container").floor  # eq. (2) counts the floor
+    part = dataclasses.replace(
+        make_object(cell, "flower", x, 0.10, 0.0), position=(x, 0.10, cell.table.height + h), height=h
+    )
+    scene = scene_of(cell, [box, part])
+    out = tool_pose(np.array([0.40, -0.15, cell.table.height + shape_of("flower").height]))
+    step = PickPlace(1, "flower", tool_pose(np.array(part.position)), out, "table")
+    plan = planner.plan(ActionSequence(1, (step,), "test"), scene)
+    check_plan(planner, cell, plan, 1)
+    # the held part is checked against the scene again once it is out
+    payload, world = planner.payload, planner.plant.world_body()
+    assert not planner.checker.IsCollisionFilteredBetween(payload, world)

@@ -24,6 +24,7 @@ from mlmd_plugins.drake.robot import RobotHandles, add_irb120
 from pydrake.geometry import Box, Convex, Shape
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
+from pydrake.multibody.tree import SpatialInertia
 from pydrake.planning import RobotDiagram, RobotDiagramBuilder
 
 from mlmd.config import CellConfig
@@ -45,11 +46,19 @@ class Part:
     pose: RigidTransform
 
 
+#: the body, welded to the flange, that what the tool holds is added to in the planner's
+#: collision checker, so that the held part can be treated apart from the arm
+PAYLOAD_BODY = "payload"
+
+
 def build_robot_diagram(cell: CellConfig) -> tuple[RobotDiagram, RobotHandles]:
-    """The arm, its tool and the table in one plant (robot base = world frame)."""
+    """The arm, its tool and the table in one plant (robot base = world frame), with a
+    massless ``PAYLOAD_BODY`` welded to the flange."""
     builder = RobotDiagramBuilder(time_step=0.0)
     plant = builder.plant()
     handles = add_irb120(plant, builder.parser(), cell.robot.tool)
+    payload = plant.AddRigidBody(PAYLOAD_BODY, handles.instance, SpatialInertia.Zero())
+    plant.WeldFrames(handles.flange.body_frame(), payload.body_frame())
     add_table(plant, cell)
     plant.Finalize()
     return builder.Build(), handles

@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from mlmd_plugins.drake.cell import build_robot_diagram, extruded, object_parts, surface_below
+from mlmd_plugins.drake.cell import PAYLOAD_BODY, build_robot_diagram, extruded, object_parts, surface_below
 from mlmd_plugins.drake.ik import TcpIk
 from mlmd_plugins.drake.paths import connect
 from mlmd_plugins.drake.robot import home, joint_limits, speed_limits
@@ -112,6 +112,8 @@ class DrakePlanner(Component):
         )
         self.plant = self.checker.plant()
         self.context = self.plant.CreateDefaultContext()
+        self.payload = self.plant.GetBodyByName(PAYLOAD_BODY, self.handles.instance)
+        self._filter_like_flange(self.payload)
         self.lower, self.upper = joint_limits(robot)
         self.vmax = speed_limits(robot)
         self.amax = self.vmax * o.accel_factor
@@ -120,6 +122,18 @@ class DrakePlanner(Component):
         self.q_home = home(robot)
 
     # ----------------------------------------------------------------- kinematics
+
+    def _filter_like_flange(self, payload) -> None:
+        """The payload collides with what the flange collides with, and with nothing of the
+        arm the flange may touch (it was the flange's own shape before)."""
+        checker, flange = self.checker, self.handles.flange
+        for index in self.plant.GetBodyIndices(self.handles.instance):
+            body = self.plant.get_body(index)
+            if body.index() in (payload.index(), flange.index()):
+                continue
+            filtered = checker.IsCollisionFilteredBetween(flange, body)
+            checker.SetCollisionFilteredBetween(payload, body, filtered)
+        checker.SetCollisionFilteredBetween(payload, flange, True)
 
     def tcp_pose(self, q: np.ndarray) -> RigidTransform:
         self.plant.SetPositions(self.context, q)
@@ -183,13 +197,13 @@ class _Job:
         self.p.checker.RemoveAllAddedCollisionShapes(self._group(i))
 
     def _attach(self, i: int, q_grasp: np.ndarray) -> RigidTransform:
-        """Attach object i to the flange as it lies now; returns X_TO (TCP -> object top)."""
+        """Attach object i to the payload body as it lies now; returns X_TO (TCP -> object top)."""
         obj = self.scene.objects[i]
         position, yaw = self.where[i]
         X_WO = RigidTransform(RotationMatrix.MakeZRotation(yaw), position)
         X_FO = self.p.flange_pose(q_grasp).inverse() @ X_WO
         solid = extruded(shape_of(obj.class_name), CARRY_MARGIN_M - self.heights[i], 0.0, f"carried_{i}")
-        self.p.checker.AddCollisionShapeToBody("carried", self.p.handles.flange, solid, X_FO)
+        self.p.checker.AddCollisionShapeToBody("carried", self.p.payload, solid, X_FO)
         return self.p.tcp_pose(q_grasp).inverse() @ X_WO
 
     def _detach_at(self, i: int, q_place: np.ndarray, X_TO: RigidTransform) -> None:
@@ -266,12 +280,20 @@ class _Job:
         self.items.append(GripperCommand(index, closed=True))
 
         X_TO = self._attach(i, q_grasp)
-        self._move(
-            index,
-            "lift",
-            step,
-            self._descent(index, "lift", step, q_grasp, q_above_pick, pick, pick + up, yaw),
-        )
+        # Lifted straight up, the part sweeps only the column above where it lies: the
+        # container walls it lies against (or, by a millimetre's detection error, into)
+        # are not in the way. The arm and tool stay checked against everything.
+        world = self.p.plant.world_body()
+        self.p.checker.SetCollisionFilteredBetween(self.p.payload, world, True)
+        try:
+            self._move(
+                index,
+                "lift",
+                step,
+                self._descent(index, "lift", step, q_grasp, q_above_pick, pick, pick + up, yaw),
+            )
+        finally:
+            self.p.checker.SetCollisionFilteredBetween(self.p.payload, world, False)
         place_yaw = yaw + turn
         q_above_place = self._ik(index, "transfer", step, place + up, place_yaw, q_above_pick, free)
         self._move(
