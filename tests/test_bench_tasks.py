@@ -147,3 +147,17 @@ def test_prepare_renders_only_the_missing_job_folders(job: Path, tmp_path: Path)
     assert bench.run(args) == 0
     assert (cached / "ground_truth.json").stat().st_mtime_ns == stamp  # reused, not rendered again
     assert not (out / "runs").exists() and not (out / "bench_tasks.md").exists()  # nothing was run
+
+
+def test_prepare_with_workers_renders_the_missing_folders_whole(job: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(job, out / "jobs" / "bright" / "task1" / "seed0000")
+    parser = argparse.ArgumentParser()
+    bench.setup(parser)
+    flags = ["--jobs", "2", "--tasks", "1", "--lighting", "bright", "--prepare", "--quiet", "--workers", "2"]
+    args = parser.parse_args([*flags, "--out", str(out)])
+    assert bench.run(args) == 0
+    task1 = out / "jobs" / "bright" / "task1"
+    assert sorted(p.name for p in task1.iterdir()) == ["seed0000", "seed0001"]  # no half-written temporaries
+    truth = json.loads((task1 / "seed0001" / "ground_truth.json").read_text())
+    assert truth["task"] == 1 and truth["seed"] == 1 and (task1 / "seed0001" / "demo.mp4").stat().st_size > 0

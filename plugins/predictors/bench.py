@@ -83,6 +83,13 @@ def setup(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="only render the job folders into --out's cache (rendering is most of a first run)",
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes that render missing job folders (the jobs themselves run one at a time, "
+        "so that their stage times are not shared)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -103,6 +110,39 @@ def job_folder(out: Path, task: int, seed: int, lighting: str, cell) -> Path:
         shutil.rmtree(folder)
     tmp.rename(folder)  # complete folders only: a crash leaves a temporary, never a half job
     return folder
+
+
+def job_folders(
+    out: Path, keys: Sequence[tuple[str, int, int]], cell, cell_path: Path, workers: int, quiet: bool
+) -> dict[tuple[str, int, int], Path]:
+    """The cached folder of every (lighting, task, seed), the missing ones rendered by
+    ``workers`` processes (each folder appears whole or not at all, so they do not clash)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    def say(key: tuple[str, int, int]) -> None:
+        if not quiet:
+            print(f"job folder: task {key[1]} seed {key[2]} {key[0]}", flush=True)
+
+    if workers == 1:
+        folders = {}
+        for key in keys:
+            say(key)
+            folders[key] = job_folder(out, key[1], key[2], key[0], cell)
+        return folders
+    with ProcessPoolExecutor(workers) as pool:
+        futures = {key: pool.submit(_job_folder_in_worker, out, key, cell_path) for key in keys}
+        folders = {}
+        for key, future in futures.items():
+            folders[key] = future.result()
+            say(key)
+        return folders
+
+
+def _job_folder_in_worker(out: Path, key: tuple[str, int, int], cell_path: Path) -> Path:
+    from mlmd.config import load_cell_config
+
+    lighting, task, seed = key
+    return job_folder(out, task, seed, lighting, load_cell_config(cell_path))
 
 
 # --------------------------------------------------------------------------- one method's cell
@@ -315,13 +355,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"mlmd bench tasks: {exc}", file=sys.stderr)
         return 2
     started = time.time()
-    folders = {}
-    for lighting in lightings:
-        for task in tasks:
-            for seed in range(args.seed, args.seed + args.jobs):
-                if not args.quiet:
-                    print(f"job folder: task {task} seed {seed} {lighting}", flush=True)
-                folders[(lighting, task, seed)] = job_folder(out, task, seed, lighting, base_cell)
+    keys = [
+        (lighting, task, seed)
+        for lighting in lightings
+        for task in tasks
+        for seed in range(args.seed, args.seed + args.jobs)
+    ]
+    folders = job_folders(out, keys, base_cell, base, max(1, args.workers), args.quiet)
     if args.prepare:
         print(f"mlmd bench tasks: {len(folders)} job folders ready under {out / 'jobs'}")
         return 0
