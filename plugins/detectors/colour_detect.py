@@ -11,7 +11,7 @@ dragged objects and 0 for base objects (paper 3.2).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -25,7 +25,7 @@ from . import geometry
 from .categories import category_of
 from .colour_segment import Blob, ColourSettings, segment_colour, smoothed
 from .planar import bright_top, measure_flat, swept_top
-from .shape_features import Template, classify, describe
+from .shape_features import ShapeMatch, Template, classify, describe
 
 _FIRST_GUESS_HEIGHT = 0.02  # m: a dragged object's top before its class is known
 #: A container's measured size over its class's: partly covered by fingers, it is a little
@@ -137,16 +137,19 @@ def _one(
     )
 
 
+TopFace = Callable[[Blob, SceneCapture, np.ndarray, float, float], np.ndarray]
+
+
 def _classified(
     blob: Blob,
-    top_of,
+    top_of: TopFace,
     capture: SceneCapture,
     image: np.ndarray,
     z0: float,
     table_grey: float,
     templates: Sequence[Template],
     job: ColourDetection,
-):
+) -> tuple[ShapeMatch, geometry.Measurement, np.ndarray] | None:
     """(match, measurement, features) of a blob whose top face ``top_of`` finds; the height
     is guessed, the blob classified, then measured again at its class's height."""
     height = max(shape_of(t.class_name).height for t in templates) if blob.container else _FIRST_GUESS_HEIGHT
@@ -181,7 +184,7 @@ def _box(blob: Blob) -> tuple[float, float, float, float]:
     return float(x1), float(y1), float(x2), float(y2)
 
 
-def _tops(blob: Blob):
+def _tops(blob: Blob) -> tuple[TopFace, ...]:
     """The ways to find a blob's top face: a container's by geometry (its walls are its own
     colour), a dragged object's by brightness or by geometry."""
     return (_swept_top,) if blob.container else (_lit_top, _swept_top)
