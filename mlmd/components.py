@@ -94,7 +94,12 @@ class DemoClassifier(Protocol):
 @runtime_checkable
 class Detector(Protocol):
     """Finds objects in a capture, with classes, categories, heights and base-frame
-    positions (the paper's ODM)."""
+    positions (the paper's ODM).
+
+    A detector whose ``detect`` may run in several threads at once says so with a class
+    attribute ``thread_safe = True``; the runner then detects a job's scene capture and
+    its demo's key frames side by side. Without it, one at a time.
+    """
 
     def detect(self, capture: SceneCapture) -> DetectedScene: ...
 

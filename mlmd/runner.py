@@ -14,9 +14,11 @@ restart is marked INTERRUPTED (:meth:`JobRunner.recover`) and waits for an opera
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -56,11 +58,16 @@ STAGE_KINDS: Mapping[State, tuple[str, ...]] = {
 
 #: The record name of the observed demo (key frames and their objects), saved in DETECT.
 OBSERVED = "OBSERVED"
+#: at most this many captures of one job are detected at once
+MAX_DETECT_THREADS = 4
 
 
-def observe_demo(demo: Demo, detector: Any, capture: SceneCapture, pauses: bool = True) -> ObservedDemo:
+def observe_demo(
+    demo: Demo, detector: Any, capture: SceneCapture, pauses: bool = True, pool: Executor | None = None
+) -> ObservedDemo:
     """Find the demo's key frames and detect objects in each, through the cell camera;
     with ``pauses`` False only START and END are kept (nothing downstream reads the rest).
+    With a ``pool`` the key frames are detected in it, concurrently.
 
     Demo frames carry no depth: they are handed to the detector with an all-zero depth
     image, so their objects are located on the table plane.
@@ -74,15 +81,21 @@ def observe_demo(demo: Demo, detector: Any, capture: SceneCapture, pauses: bool 
             f"{k.width}x{k.height}; demos must be recorded by the cell camera"
         )
     no_depth = np.zeros((k.height, k.width), np.uint16)
-    frames = []
-    for moment in find_key_frames(demo.video):
-        if not pauses and moment.kind == KeyFrameKind.PAUSE:
-            continue
-        view = SceneCapture(moment.rgb, no_depth, k, capture.camera_pose, capture.captured_at)
-        frames.append(
-            KeyFrame(moment.index, moment.time_s, moment.kind, moment.rgb, detector.detect(view).objects)
-        )
-    return ObservedDemo(demo, tuple(frames))
+    moments = [m for m in find_key_frames(demo.video) if pauses or m.kind != KeyFrameKind.PAUSE]
+    views = [SceneCapture(m.rgb, no_depth, k, capture.camera_pose, capture.captured_at) for m in moments]
+    scenes = pool.map(detector.detect, views) if pool is not None else map(detector.detect, views)
+    pairs = zip(moments, scenes, strict=True)
+    frames = tuple(KeyFrame(m.index, m.time_s, m.kind, m.rgb, sc.objects) for m, sc in pairs)
+    return ObservedDemo(demo, frames)
+
+
+def detection_pool(detector: Any) -> ThreadPoolExecutor | None:
+    """Threads for detecting a job's captures at once, when the detector allows it
+    (``thread_safe = True``) and the machine has more than one core."""
+    cores = os.cpu_count() or 1
+    if not getattr(detector, "thread_safe", False) or cores < 2:
+        return None
+    return ThreadPoolExecutor(max_workers=min(cores, MAX_DETECT_THREADS), thread_name_prefix="detect")
 
 
 class MissingStage(Exception):
@@ -298,9 +311,16 @@ class JobRunner:
     def _detect(self, job: JobRequest) -> StepResult:
         capture = self.component("scene_source").capture(job)
         detector = self.component("detector")
-        scene = detector.detect(capture)
         demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
-        observed = observe_demo(demo, detector, capture, self._pauses_read(job))
+        pool = detection_pool(detector)
+        try:
+            # the scene and the demo's key frames are independent captures: side by side
+            scene_job = pool.submit(detector.detect, capture) if pool is not None else None
+            observed = observe_demo(demo, detector, capture, self._pauses_read(job), pool)
+            scene = scene_job.result() if scene_job is not None else detector.detect(capture)
+        finally:
+            if pool is not None:
+                pool.shutdown()
         self.store.save_stage(job.job_id, OBSERVED, observed)
         self.store.save_stage(job.job_id, State.DETECT, scene)
         names = ", ".join(o.class_name for o in scene.objects) or "nothing"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+import time
 from pathlib import Path
 
 import cv2
@@ -104,3 +106,50 @@ def test_only_the_tasks_that_read_pauses_say_so() -> None:
     reading = {t.task for t in ALL_TASKS if t.reads_pauses}
     assert reading == {4, 6}  # follow motion's positions and pick-in-order's stops
     assert not GroundedPredictor.reads_pauses and not VimaOneShot.reads_pauses
+
+
+class _SlowThreadSafeDetector:
+    """Records which thread ran each call; each call takes a while, so a pool overlaps them."""
+
+    thread_safe = True
+
+    def __init__(self) -> None:
+        self.threads: set[str] = set()
+        self.lock = threading.Lock()
+
+    def detect(self, capture):
+        from mlmd.model import DetectedScene
+
+        with self.lock:
+            self.threads.add(threading.current_thread().name)
+        time.sleep(0.05)
+        brightest = int(np.argmax(capture.rgb.sum(axis=2)))  # where the blob is: tells frames apart
+        return DetectedScene(capture, (brightest,))  # type: ignore[arg-type]
+
+
+def test_a_thread_safe_detector_reads_the_key_frames_side_by_side_in_order(tmp_path: Path) -> None:
+    from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
+    from mlmd.runner import detection_pool, observe_demo
+
+    script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
+    video = _video(tmp_path / "demo.avi", 20.0, script)
+    k = CameraIntrinsics(160, 160, 150.0, 150.0, 80.0, 80.0)
+    capture = SceneCapture(
+        np.zeros((160, 160, 3), np.uint8), np.zeros((160, 160), np.uint16), k, Pose((0.0, 0.0, 0.5))
+    )
+    decoded = decode(video)
+    demo = Demo(video, decoded.fps, decoded.frame_count, 160, 160)
+    serial = observe_demo(demo, _CountingDetector(), capture)
+    detector = _SlowThreadSafeDetector()
+    pool = detection_pool(detector)
+    if pool is None:
+        pytest.skip("one core: no pool")
+    with pool:
+        observed = observe_demo(demo, detector, capture, pool=pool)
+    assert [f.index for f in observed.key_frames] == [f.index for f in serial.key_frames]
+    marks = [frame.objects[0] for frame in observed.key_frames]
+    assert len(set(marks)) == len(marks)  # the frames differ...
+    for frame in observed.key_frames:  # ...and each got its own detection back
+        assert frame.objects == (int(np.argmax(frame.image.sum(axis=2))),)
+    assert len(detector.threads) > 1 and threading.current_thread().name not in detector.threads
+    assert detection_pool(_CountingDetector()) is None  # not declared thread-safe: one at a time

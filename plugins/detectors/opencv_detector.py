@@ -46,6 +46,8 @@ DEFAULT_APPEARANCE = {"white_container": "light", "black_container": "dark"}
 class OpenCVDetector(Component):
     """Depth-first classical detector; see the module docstring for its settings."""
 
+    thread_safe = True  # detect() only reads what configure() built
+
     def __init__(self, context: ComponentContext) -> None:
         self.cell = context.cell
         read = SettingsReader(context, "stages.detector.settings")
