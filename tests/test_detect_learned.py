@@ -22,7 +22,8 @@ from mlmd_plugins.detectors.learned.detector import SHIPPED, LearnedDetector
 from mlmd_plugins.detectors.learned.infer import nms
 from mlmd_plugins.detectors.learned.loss import DetectionLoss
 from mlmd_plugins.detectors.learned.model import Detector, anchor_points, count_parameters, flatten
-from mlmd_plugins.detectors.learned.train import TrainConfig, save_weights
+from mlmd_plugins.detectors.learned.paste import _turn, object_mask, paste, pieces_of
+from mlmd_plugins.detectors.learned.train import EMA, TrainConfig, save_weights
 from mlmd_plugins.detectors.metrics import ImageResult, evaluate
 
 from mlmd.components import ComponentContext
@@ -100,6 +101,114 @@ def test_augmentation_moves_boxes_with_the_object() -> None:
         inside = view[y1 + 2 : y2 - 2, x1 + 2 : x2 - 2].astype(float).mean()
         outside = view.astype(float).mean()
         assert inside > 2 * outside
+
+
+def _table_with(discs, size=200, table=(40, 90, 40)) -> tuple[np.ndarray, np.ndarray]:
+    """A uniform table with filled discs (class, cx, cy, r, colour); image and boxes."""
+    import cv2
+
+    image = np.full((size, size, 3), table, np.uint8)
+    boxes = []
+    for cls, cx, cy, r, colour in discs:
+        cv2.circle(image, (cx, cy), r, colour, -1)
+        boxes.append([cls, cx - r, cy - r, cx + r + 1, cy + r + 1])
+    return image, np.array(boxes, np.float32).reshape(-1, 5)
+
+
+def test_an_objects_mask_is_what_differs_from_the_table_around_it() -> None:
+    image, _ = _table_with([(0, 50, 50, 12, (200, 60, 60))])
+    image[50, 50] = (40, 90, 40)  # a hole (like depth's or a letter's) is filled
+    mask, table = object_mask(image, (30, 30, 71, 71))
+    assert table.tolist() == [40, 90, 40]
+    assert abs(int(mask.sum()) - np.pi * 12**2) < 0.1 * np.pi * 12**2
+    assert mask[50, 50] == 1 and mask[:30].sum() == 0 and mask[:, 71:].sum() == 0
+
+
+def test_an_object_lying_in_a_container_is_one_piece_with_it() -> None:
+    import cv2
+
+    image, _ = _table_with([(0, 150, 50, 10, (200, 200, 60))])
+    cv2.rectangle(image, (20, 100), (90, 170), (230, 230, 230), -1)  # a container
+    cv2.circle(image, (55, 135), 10, (200, 60, 60), -1)  # lying in it
+    boxes = np.array(
+        [[0, 140, 40, 161, 61], [8, 20, 100, 91, 171], [0, 45, 125, 66, 146], [1, 0, 0, 12, 12]], np.float32
+    )
+    pieces = pieces_of(image, boxes)
+    # the object at the image's corner is cut by its edge and left out
+    assert sorted(len(p.boxes) for p in pieces) == [1, 2]
+    group = next(p for p in pieces if len(p.boxes) == 2)
+    single = next(p for p in pieces if len(p.boxes) == 1)
+    assert not group.rotatable and single.rotatable
+    assert sorted(group.boxes[:, 0].tolist()) == [0, 8]
+
+
+def test_a_turned_round_object_keeps_a_tight_box() -> None:
+    image, boxes = _table_with([(3, 100, 100, 15, (220, 120, 30))])
+    (piece,) = pieces_of(image, boxes)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        patch, mask, local = _turn(piece, rng)
+        w, h = local[0, 3] - local[0, 1], local[0, 4] - local[0, 2]
+        # a disc's box is the same at any angle (up to the 0.9-1.1 rescale); turned
+        # corners of the label box would be up to 41 % wider
+        assert 0.85 * 31 <= w <= 1.15 * 31 and abs(w - h) <= 2
+        ys, xs = np.nonzero(mask > 0.5)
+        assert abs((xs.min() + xs.max()) / 2 - (local[0, 1] + local[0, 3]) / 2) <= 1.5
+        assert patch[int(ys.mean()), int(xs.mean())].tolist() != [40, 90, 40]
+
+
+def test_pasted_pieces_land_on_free_table_with_their_boxes() -> None:
+    source, boxes = _table_with([(2, 40, 40, 12, (200, 60, 200)), (5, 100, 100, 14, (240, 240, 60))])
+    bank = pieces_of(source, boxes)
+    # a darker table: pasted objects are dimmed with it
+    target, obstacles = _table_with([(1, 100, 100, 30, (30, 30, 200))], size=224, table=(20, 45, 20))
+    rng = np.random.default_rng(3)
+    out, pasted = paste(target, obstacles, bank, rng, count=4)
+    assert 1 <= len(pasted) <= 4 and set(pasted[:, 0].tolist()) <= {2.0, 5.0}
+    for _cls, x1, y1, x2, y2 in pasted:
+        assert 0 <= x1 < x2 <= 224 and 0 <= y1 < y2 <= 224
+        # no overlap with the object already there
+        o = obstacles[0, 1:]
+        assert min(x2, o[2]) <= max(x1, o[0]) or min(y2, o[3]) <= max(y1, o[1])
+        cx, cy = int((x1 + x2) / 2), int((y1 + y2) / 2)
+        assert out[cy, cx].tolist() != [20, 45, 20]
+        assert out[cy, cx].max() < 200  # dimmed to the darker table (a hue turn keeps value)
+    assert np.array_equal(out[100, 100], target[100, 100])
+
+
+def test_augmentation_with_a_bank_adds_objects_inside_the_window() -> None:
+    source, boxes = _table_with([(4, 60, 60, 12, (200, 60, 200))], size=160)
+    bank = pieces_of(source, boxes)
+    sample = Sample(*_table_with([(1, 40, 40, 10, (220, 220, 40))], size=160), "x")
+    rng = np.random.default_rng(0)
+    counts = []
+    for _ in range(20):
+        view, got = augment(sample, rng, crop=128, bank=bank, paste=3)
+        assert view.shape == (128, 128, 3)
+        assert ((got[:, 1:] >= 0) & (got[:, 1:] <= 128)).all()
+        counts.append(int((got[:, 0] == 4).sum()))
+    assert max(counts) >= 2 and 0 in counts  # some views keep only their own objects
+    # without a bank the views are those of before (same random draws)
+    a = augment(sample, np.random.default_rng(5), crop=128)
+    b = augment(sample, np.random.default_rng(5), crop=128, bank=bank, paste=0)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_weight_averaging_follows_the_model_and_its_batch_norm_statistics() -> None:
+    torch.manual_seed(0)
+    model = Detector(2, width=8)
+    ema = EMA(model, decay=0.9, ramp=1e-6)  # no ramp: decay 0.9 from the first step
+    before = {k: v.clone() for k, v in ema.model.state_dict().items()}
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(1.0)
+    model.stem[0].bn.running_mean.fill_(2.0)
+    ema.update(model)
+    after = ema.model.state_dict()
+    w = "stem.0.conv.weight"
+    assert torch.allclose(after[w], before[w] + 0.1, atol=1e-5)
+    assert torch.allclose(after["stem.0.bn.running_mean"], torch.full((4,), 0.2), atol=1e-6)
+    assert not any(p.requires_grad for p in ema.model.parameters())
 
 
 def test_yolo_dataset_reading_and_its_errors(tmp_path: Path) -> None:

@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 import yaml
 
+from .paste import paste as paste_pieces
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
 
@@ -132,16 +134,20 @@ def load_split(folder: Path, names: tuple[str, ...], size: int, limit: int | Non
 
 
 def augment(
-    sample: Sample, rng: np.random.Generator, crop: int | None = None
+    sample: Sample,
+    rng: np.random.Generator,
+    crop: int | None = None,
+    bank: list | None = None,
+    paste: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A random view of a sample: brightness/HSV (dim light), flips, quarter turns, small
-    scale and shift, then a random ``crop`` x ``crop`` window (the network is fully
-    convolutional, so training on windows costs less and sees the same objects).
-    Returns the image and its boxes (class, x1, y1, x2, y2); objects cut to less than
-    60 % of their area by the window are dropped."""
+    """A random view of a sample: flips, quarter turns, small scale and shift, a random
+    ``crop`` x ``crop`` window, objects of other images pasted onto its free table (up to
+    ``paste`` pieces of ``bank``, see ``paste.py``; four views in five), brightness/HSV
+    (dim light) last (the network is fully convolutional, so training on windows costs less
+    and sees the same objects). Returns the image and its boxes (class, x1, y1, x2, y2);
+    objects cut to less than 60 % of their area by the window are dropped."""
     image, boxes = sample.image.copy(), sample.boxes.copy()
     size = image.shape[0]
-    image = _hsv(image, rng)
     if rng.random() < 0.5:
         image = image[:, ::-1]
         boxes[:, [1, 3]] = size - boxes[:, [3, 1]]
@@ -167,7 +173,15 @@ def augment(
         boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]] - x0, 0, crop)
         boxes[:, [2, 4]] = np.clip(boxes[:, [2, 4]] - y0, 0, crop)
     area = (boxes[:, 3] - boxes[:, 1]) * (boxes[:, 4] - boxes[:, 2])
-    return image, boxes[(area > 16) & (area >= 0.6 * full)]
+    kept = boxes[(area > 16) & (area >= 0.6 * full)]
+    if bank and paste > 0 and rng.random() < 0.8:
+        # into the window itself, so every pasted object is seen; clear of every object
+        # still visible in it (also those cut too much to be labelled)
+        count = int(rng.integers(1, paste + 1))
+        image, pasted = paste_pieces(np.ascontiguousarray(image), boxes[area > 0], bank, rng, count)
+        kept = np.concatenate([kept, pasted])
+    # colour last, on the window only: per-pixel, so the same as on the whole image, cheaper
+    return _hsv(np.ascontiguousarray(image), rng), kept
 
 
 def _hsv(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
