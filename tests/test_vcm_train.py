@@ -223,9 +223,22 @@ def test_every_model_option_of_the_command_reaches_the_settings():
     assert (s.model.stem, s.model.motion, s.model.dropout, s.model.drop_path) == ("linear", "none", 0.2, 0.3)
     assert (s.model.dim, s.model.heads, s.model.frames) == (64, 2, 6)
     s = settings_from_args(
-        parser.parse_args([*argv[:3], "--stem", "cnn", "--pool", "cls+mean", "--stem-lr-scale", "4"])
+        parser.parse_args(
+            [
+                *argv[:3],
+                "--stem",
+                "cnn",
+                "--pool",
+                "cls+mean",
+                "--stem-lr-scale",
+                "4",
+                "--photometric",
+                "mild",
+            ]
+        )
     )
     assert (s.model.stem, s.model.pool, s.stem_lr_scale) == ("cnn", "cls+mean", 4.0)
+    assert s.augment.exposure[0] > TrainSettings().augment.exposure[0]  # milder dimming
     defaults = settings_from_args(parser.parse_args(["data", "--out", "o"]))
     assert defaults == TrainSettings()  # the command's defaults are the library's
 

@@ -74,6 +74,12 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
         help="what the head reads: the CLS token, or it plus the mean patch token",
     )
     parser.add_argument("--normalisation", choices=("clip", "fixed"), default="clip")
+    parser.add_argument(
+        "--photometric",
+        choices=("strong", "mild"),  # dataset.PHOTOMETRIC
+        default="strong",
+        help="strength of the light augmentation (exposure, contrast, gamma, noise)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--cache", type=Path, default=None, help="clip cache folder (default: <out>/cache)")
@@ -87,6 +93,7 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
 
 
 def settings_from_args(args: argparse.Namespace):
+    from .dataset import PHOTOMETRIC
     from .model import VcmConfig
     from .train import TrainSettings
 
@@ -114,6 +121,7 @@ def settings_from_args(args: argparse.Namespace):
         seed=args.seed,
         threads=args.threads,
         normalisation=args.normalisation,
+        augment=PHOTOMETRIC[args.photometric],
     )
 
 

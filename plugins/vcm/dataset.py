@@ -184,6 +184,16 @@ class Augment:
     noise: tuple[float, float] = (0.0, 0.02)  # Gaussian sensor noise, of full scale
 
 
+#: photometric strength presets of ``mlmd train vcm --photometric``; the geometric and
+#: temporal augmentations are the same in both. ``mild`` keeps dim-light exposure down to
+#: half (per-clip normalisation does the rest) and measured a little better on held-out
+#: demos after 15 epochs (63% against 60%, 300 demos, 40 per type)
+PHOTOMETRIC = {
+    "strong": Augment(),
+    "mild": Augment(exposure=(0.5, 1.1), contrast=(0.8, 1.15), gamma=(0.85, 1.25), noise=(0.0, 0.01)),
+}
+
+
 def eval_indices(cached: int, frames: int, ends: bool = False) -> np.ndarray:
     """The test-time frames (segment middles) within a cache of ``cached`` frames."""
     return sample_indices(cached, frames, ends=ends)
