@@ -66,10 +66,11 @@ _S, _O = State, Outcome
 #: Each state's own outcomes (FAIL and CANCEL are added to every non-terminal state).
 _DECLARED: Mapping[State, Mapping[Outcome, State]] = {
     _S.AWAIT_DEMO: {_O.OK: _S.CLASSIFY},
-    _S.CLASSIFY: {_O.OK: _S.DETECT, _O.UNSURE: _S.CONFIRM_TASK},
+    _S.CLASSIFY: {_O.OK: _S.DETECT},
     _S.CONFIRM_TASK: {_O.CONFIRM: _S.DETECT, _O.OVERRIDE: _S.DETECT, _O.REJECT: _S.ABORTED},
     _S.DETECT: {_O.OK: _S.PROMPT},
-    _S.PROMPT: {_O.OK: _S.PLAN},
+    # the task is settled once the templates have read the demo (mlmd.choice)
+    _S.PROMPT: {_O.OK: _S.PLAN, _O.UNSURE: _S.CONFIRM_TASK},
     _S.PLAN: {_O.OK: _S.EXECUTE, _O.HOLD: _S.CONFIRM_PLAN},
     _S.CONFIRM_PLAN: {_O.CONFIRM: _S.EXECUTE, _O.REJECT: _S.ABORTED},
     _S.EXECUTE: {_O.OK: _S.DONE, _O.CRASH: _S.INTERRUPTED},

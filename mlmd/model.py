@@ -173,6 +173,16 @@ TASKS: Mapping[int, str] = {
 }
 
 
+def task_of_video_type(video_type: str, job: JobRequest) -> int:
+    """The task a video type stands for in ``job``: novel nouns turn task 1 into task 3."""
+    if video_type == "simple_manipulation":
+        return 3 if job.nouns else 1
+    for task, name in TASKS.items():
+        if name == video_type:
+            return task
+    raise ValueError(f"unknown video type {video_type!r}; expected one of {', '.join(VIDEO_TYPES)}")
+
+
 def video_type_of_task(task: int) -> str:
     """The video type a task is demonstrated with (task 3 is shown like task 1)."""
     if task not in TASKS:

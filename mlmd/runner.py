@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import structlog
 
+from mlmd.choice import candidates, choose_task
 from mlmd.components import NeedsOperator, StageError
 from mlmd.config import CellConfig
 from mlmd.jobfiles import JobStore, request_from_record
@@ -36,6 +37,7 @@ from mlmd.model import (
     KeyFrame,
     KeyFrameKind,
     ObservedDemo,
+    Prompt,
     SceneCapture,
     TaskLabel,
     video_type_of_task,
@@ -293,14 +295,9 @@ class JobRunner:
             raise StageError(f"task {label.task} has no task template; registered: {sorted(templates)}")
         self.store.save_stage(job.job_id, State.CLASSIFY, label)
         data = {"task": label.task, "video_type": label.video_type, "confidence": round(label.confidence, 4)}
-        if label.decided_by == "classifier" and label.confidence < self.cell.jobs.min_task_confidence:
-            return StepResult(
-                Outcome.UNSURE,
-                f"task {label.task} ({label.video_type}) at {label.confidence:.0%}, below the cell's "
-                f"{self.cell.jobs.min_task_confidence:.0%}: confirm or override",
-                data,
-            )
-        return StepResult(Outcome.OK, f"task {label.task} ({label.video_type}, {label.decided_by})", data)
+        # an unsure label is settled at PROMPT, once the templates have read the demo
+        said = f"{label.video_type}, {label.decided_by}, {label.confidence:.0%}"
+        return StepResult(Outcome.OK, f"task {label.task} ({said})", data)
 
     def _chosen_label(self, task: int, by: str) -> TaskLabel:
         """The label of a task chosen by the job or the operator, not by the classifier."""
@@ -329,11 +326,14 @@ class JobRunner:
         return StepResult(Outcome.OK, f"{len(scene.objects)} objects: {names}; {frames} key frames", data)
 
     def _pauses_read(self, job: JobRequest) -> bool:
-        """Whether the job's task template or the predictor reads the demo's PAUSE frames
-        (unless both say they do not, they are detected)."""
+        """Whether a template that may read this demo, or the predictor, reads its PAUSE
+        frames (unless all say they do not, they are detected)."""
         label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)
-        template = self.plugins.task_templates().get(label.task)
-        readers = (template, self.components.get("predictor"))
+        templates = self.plugins.task_templates()
+        tasks = [label.task]
+        if label.decided_by == "classifier":
+            tasks += [t for t, _, _ in candidates(label, job, templates)]
+        readers = [templates.get(t) for t in tasks] + [self.components.get("predictor")]
         return any(getattr(r, "reads_pauses", True) for r in readers if r is not None)
 
     def _prompt(self, job: JobRequest) -> StepResult:
@@ -343,10 +343,33 @@ class JobRunner:
             raise MissingStage(f"no task template for task {label.task}")
         observed = self.store.load_stage(job.job_id, OBSERVED)
         scene = self.store.load_stage(job.job_id, State.DETECT)
-        prompt = templates[label.task].fill(observed, scene, job)
-        problems = check_prompt(prompt)
-        if problems:
-            raise StageError(f"task {label.task}'s template made a malformed prompt: " + "; ".join(problems))
+
+        def fill(task: int) -> Prompt:
+            prompt = templates[task].fill(observed, scene, job)
+            problems = check_prompt(prompt)
+            if problems:
+                raise StageError(f"task {task}'s template made a malformed prompt: " + "; ".join(problems))
+            return prompt
+
+        if label.decided_by != "classifier":
+            prompt = fill(label.task)
+        else:
+            threshold = self.cell.jobs.min_task_confidence
+            choice = choose_task(label, job, fill, templates, threshold)
+            prompt = choice.prompt
+            if choice.task != label.task or choice.confidence < threshold:
+                # the job's task is now the templates' reading (confirm settles it)
+                decided = "classifier" if choice.confidence < threshold else "demo"
+                label = replace(label, task=choice.task, video_type=choice.video_type, decided_by=decided)
+                self.store.save_stage(job.job_id, State.CLASSIFY, label)
+            if choice.confidence < threshold:
+                refused = "".join(f"; task {t} does not read it ({why})" for t, why in choice.refused.items())
+                return StepResult(
+                    Outcome.UNSURE,
+                    f"task {choice.task} ({choice.video_type}) at {choice.confidence:.0%}, below the "
+                    f"cell's {threshold:.0%}{refused}: confirm or override",
+                    {"task": choice.task, "confidence": round(choice.confidence, 4)},
+                )
         record = self.store.folder(job.job_id) / "prompt"
         save_prompt(prompt, record)
         save_prompt_png(prompt, record / "prompt.png")

@@ -20,7 +20,7 @@ def test_demo_runs_every_stage_and_prints_each(
     out = capsys.readouterr().out
     for state in ("AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN", "EXECUTE"):
         assert f"\n{state}" in out
-    assert "task 4 (follow_motion, classifier)" in out
+    assert "task 4 (follow_motion, classifier, 95%)" in out
     assert "goal reached" in out and out.rstrip().endswith("result: DONE")
 
 

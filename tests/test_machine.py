@@ -30,12 +30,12 @@ HAPPY_PATH = [
 EXPECTED = {
     (State.AWAIT_DEMO, Outcome.OK): State.CLASSIFY,
     (State.CLASSIFY, Outcome.OK): State.DETECT,
-    (State.CLASSIFY, Outcome.UNSURE): State.CONFIRM_TASK,
     (State.CONFIRM_TASK, Outcome.CONFIRM): State.DETECT,
     (State.CONFIRM_TASK, Outcome.OVERRIDE): State.DETECT,
     (State.CONFIRM_TASK, Outcome.REJECT): State.ABORTED,
     (State.DETECT, Outcome.OK): State.PROMPT,
     (State.PROMPT, Outcome.OK): State.PLAN,
+    (State.PROMPT, Outcome.UNSURE): State.CONFIRM_TASK,
     (State.PLAN, Outcome.OK): State.EXECUTE,
     (State.PLAN, Outcome.HOLD): State.CONFIRM_PLAN,
     (State.CONFIRM_PLAN, Outcome.CONFIRM): State.EXECUTE,

@@ -203,3 +203,23 @@ def test_recover_marks_executing_jobs_interrupted(with_testcell: None, tmp_path:
     assert runner.step(job) == State.INTERRUPTED  # held: nothing runs without the operator
     assert runner.operator(job, "confirm") == State.DETECT
     assert runner.run_to_rest(job) == State.DONE
+
+
+def test_a_task_whose_template_cannot_read_the_demo_gives_way_to_the_next(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the classifier: task 4 at 55%, task 5 at 45%; task 4's template refuses the demo
+    monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.55")
+    monkeypatch.setenv("MLMD_TEST_RUNNER_UP", "5")
+    monkeypatch.setenv("MLMD_TEST_REFUSE", "4")
+    runner = make_runner(tmp_path, min_task_confidence=0.6)
+    job = new_job(runner, task=4)
+    assert runner.run_to_rest(job) == State.DONE  # 0.45 / (1 - 0.55) = 100% once 4 is refused
+    label = runner.store.load_stage(job, State.CLASSIFY)
+    assert (label.task, label.decided_by) == (5, "demo")
+    assert runner.store.load_stage(job, State.PROMPT).task == 5
+    # refused as well, nothing reads the demo: the most probable task's reason fails the job
+    monkeypatch.setenv("MLMD_TEST_REFUSE", "4,5")
+    other = new_job(runner, "other", task=4)
+    assert runner.run_to_rest(other) == State.FAILED
+    assert "task 4's template told to refuse" in runner.journal.get(other).reason

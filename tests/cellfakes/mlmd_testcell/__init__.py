@@ -11,7 +11,9 @@ once with a stage that hangs and restarted without:
 * ``MLMD_TEST_FAIL=DETECT``: the stage whose component raises a StageError;
 * ``MLMD_TEST_LOG=/path``: where the backend appends one line per execution attempt;
 * ``MLMD_TEST_MOVE_S=4``: the duration of each of the planner's two moves (default 1 s);
-* ``MLMD_TEST_TEMPLATES=0``: register no task templates (to use the real ones).
+* ``MLMD_TEST_TEMPLATES=0``: register no task templates (to use the real ones);
+* ``MLMD_TEST_RUNNER_UP=5``: the classifier gives the rest of its probability to this task;
+* ``MLMD_TEST_REFUSE=4``: the templates of these tasks (comma-separated) cannot read the demo.
 """
 
 from __future__ import annotations
@@ -117,7 +119,9 @@ class TextClassifier(Component):
         task = int(words[1]) if len(words) > 1 and words[0] == "task" else 1
         confidence = float(os.environ.get("MLMD_TEST_CONFIDENCE", "0.95"))
         vt = video_type_of_task(task)
-        probabilities = {vt: confidence, "other": 1 - confidence}
+        runner_up = os.environ.get("MLMD_TEST_RUNNER_UP")
+        other = video_type_of_task(int(runner_up)) if runner_up else "other"
+        probabilities = {vt: confidence, other: 1 - confidence}
         return TaskLabel(task, vt, probabilities)
 
 
@@ -162,6 +166,8 @@ class Template:
 
     def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt:
         _pause("PROMPT")
+        if str(self.task) in os.environ.get("MLMD_TEST_REFUSE", "").split(","):
+            raise StageError(f"test cell: task {self.task}'s template told to refuse the demo")
         d, b = scene.objects[0], scene.objects[1]
         return Prompt(
             self.task,
