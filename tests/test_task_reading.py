@@ -114,3 +114,37 @@ def test_pick_in_order_never_grounds_a_stop_in_the_container_the_object_starts_i
     prompt = PickInOrderRestore().fill(observed, scene, JobRequest("j", Path("/tmp")))
     images = [s.object_index for s in prompt.segments if s.kind == "object_image"]
     assert images == [3, 1, 2]  # the round, the black stop, the white that is not home
+
+
+def test_each_template_refuses_the_demos_of_other_tasks() -> None:
+    from mlmd_plugins.tasks.templates import FollowMotion, Rearrange, SimpleManipulation
+
+    from mlmd.model import JobRequest, ObservedDemo
+
+    job = JobRequest("j", Path("/tmp"))
+    box = _obj("white_container", 0.40, 0.10)
+
+    def demo(start, end):
+        return ObservedDemo(None, (_key(KeyFrameKind.START, *start), _key(KeyFrameKind.END, *end)))  # type: ignore[arg-type]
+
+    one_into_box = demo([box, _obj("round", 0.30, -0.10)], [box, _obj("round", 0.40, 0.10)])
+    two_on_table = demo(
+        [box, _obj("round", 0.30, -0.10), _obj("square", 0.50, -0.10)],
+        [box, _obj("round", 0.35, -0.20), _obj("square", 0.55, 0.00)],
+    )
+    back_home = demo([box, _obj("round", 0.40, 0.10)], [box, _obj("round", 0.41, 0.11)])
+    scene = _scene(box, _obj("round", 0.30, -0.10), _obj("square", 0.50, -0.10))
+
+    def reads(template, observed) -> bool:
+        try:
+            template.fill(observed, scene, job)
+        except StageError:
+            return False
+        return True
+
+    assert reads(SimpleManipulation(), one_into_box)
+    assert not reads(Rearrange(), one_into_box)  # one object, and into a container
+    assert not reads(FollowMotion(), one_into_box)  # a motion that ends in a container
+    assert reads(Rearrange(), two_on_table)
+    assert not reads(SimpleManipulation(), two_on_table) and not reads(FollowMotion(), two_on_table)
+    assert not reads(SimpleManipulation(), back_home)  # ended where it started: task 6's demo

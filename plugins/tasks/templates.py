@@ -36,6 +36,8 @@ from .reading import container_holding, ground, match, moved_between, one_moved,
 POSITION_TOLERANCE = 0.02
 #: How far (m) an object that must stay still may have been nudged (task 4).
 STAY_TOLERANCE = 0.01
+#: two sightings of a container within this distance (m) are the same container
+SAME_PLACE_M = 0.02
 
 
 def text(s: str) -> PromptSegment:
@@ -108,6 +110,11 @@ class SimpleManipulation(TaskTemplate):
         into = container_holding(moved.after, observed.end.objects)
         if into is None:
             raise StageError(f"{self.name}: the demo's {moved.after.class_name} did not end in a container")
+        was_in = container_holding(moved.before, observed.start.objects)
+        if was_in is not None and float(np.linalg.norm(xy(was_in) - xy(into))) < SAME_PLACE_M:
+            # back where it started, as after a pick in order and restore (task 6)
+            what = moved.after.class_name
+            raise StageError(f"{self.name}: the demo's {what} ended in the container it started in")
         dragged = ground(moved.before, scene, "dragged object")
         base = ground(into, scene, "base object")
         return dragged, base
@@ -155,8 +162,17 @@ class Rearrange(TaskTemplate):
     template = "Rearrange to this {scene image}."
 
     def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt:
-        if not moved_between(observed.start, observed.end):
-            raise StageError("rearrange: nothing moved in the demo between its first and last frame")
+        # A rearrangement is of the scene: several objects to new places on the table. One
+        # object moved reads as a follow motion; objects put into a container, as tasks 1,
+        # 5 or 6 (and that reading is what tells these demos apart, see mlmd.choice).
+        moved = moved_between(observed.start, observed.end)
+        if len(moved) < 2:
+            what = ", ".join(m.before.class_name for m in moved) or "none"
+            n = len(moved)
+            raise StageError(f"rearrange: the demo should move two objects or more, it moved {n} ({what})")
+        boxed = [m.after.class_name for m in moved if container_holding(m.after, observed.end.objects)]
+        if boxed:
+            raise StageError(f"rearrange: the demo put {', '.join(boxed)} into a container, not on the table")
         return Prompt(
             self.task, self.template, (text("Rearrange to this "), scene_image(observed.end), text("."))
         )
@@ -197,6 +213,9 @@ class FollowMotion(TaskTemplate):
 
     def positions(self, observed: ObservedDemo) -> tuple[DetectedObject, list[KeyFrame]]:
         moved = one_moved(observed.start, observed.end, self.name)
+        if container_holding(moved.after, observed.end.objects) is not None:
+            # a motion that ends in a container puts the object there: tasks 1 and 6
+            raise StageError(f"follow motion: the demo's {moved.after.class_name} ended in a container")
         cls = moved.before.class_name
         frames, last = [], moved.before
         for frame in (*observed.pauses(), observed.end):
@@ -312,14 +331,14 @@ class PickInOrderRestore(TaskTemplate):
         for frame in (*observed.pauses(), observed.end):
             seen = self._dragged_in(frame.objects, obj.class_name)
             holder = container_holding(seen, containers) if seen is not None else None
-            if holder is None or (stops and float(np.linalg.norm(xy(holder) - xy(stops[-1]))) < 0.02):
+            if holder is None or (stops and float(np.linalg.norm(xy(holder) - xy(stops[-1]))) < SAME_PLACE_M):
                 continue
-            if home is not None and not stops and float(np.linalg.norm(xy(holder) - xy(home))) < 0.02:
+            if home is not None and not stops and float(np.linalg.norm(xy(holder) - xy(home))) < SAME_PLACE_M:
                 continue  # still at home
             stops.append(holder)
         if home is None:
             raise StageError("pick in order: the dragged object does not start in a container")
-        if len(stops) < 3 or float(np.linalg.norm(xy(stops[-1]) - xy(home))) > 0.02:
+        if len(stops) < 3 or float(np.linalg.norm(xy(stops[-1]) - xy(home))) > SAME_PLACE_M:
             raise StageError(
                 f"pick in order: the demo should visit two containers and come home; read {len(stops)} stops "
                 "(at each stop, let go and hold still a moment)"
