@@ -6,7 +6,7 @@ import json
 
 import pytest
 from mlmd_plugins.vcm import training_items
-from mlmd_plugins.vcm.classifier import VcmClassifier, task_of
+from mlmd_plugins.vcm.classifier import VIEWS, VcmClassifier, task_of, view
 from mlmd_plugins.vcm.model import VcmConfig
 from mlmd_plugins.vcm.ship import manifest_path, sha256, ship
 from mlmd_plugins.vcm.toy import write_toy_dataset
@@ -57,6 +57,29 @@ def test_classify_returns_calibrated_probabilities_of_all_five_types(run, tmp_pa
     hot.configure()
     hot.loaded.temperature *= 50
     assert max(hot.probabilities(video).values()) < max(label.probabilities.values())
+
+
+def test_test_time_views_average_the_turned_and_mirrored_clip(run):
+    import numpy as np
+    import torch
+
+    _, out = run
+    clip = np.random.default_rng(0).integers(0, 255, (4, 32, 32, 3), dtype=np.uint8)
+    x = torch.arange(16.0).reshape(1, 1, 1, 4, 4)
+    assert torch.equal(view(x, 2, False), x.flip(3).flip(4))  # a half turn
+    assert torch.equal(view(view(x, 1, True), 0, True), view(x, 1, False))
+    assert len(set(VIEWS[8])) == 8 and VIEWS[1] == ((0, False),)
+    single = VcmClassifier({"weights": str(out / "vcm.pt")})
+    single.configure()
+    four = VcmClassifier({"weights": str(out / "vcm.pt"), "views": 4})
+    four.configure()
+    p4 = four.probabilities_of(clip)
+    turned = [single.probabilities_of(np.ascontiguousarray(np.rot90(clip, k, axes=(1, 2)))) for k in range(4)]
+    for vt in VIDEO_TYPES:  # the mean of the four turned clips' probabilities
+        assert p4[vt] == pytest.approx(np.mean([p[vt] for p in turned]), abs=1e-5)
+    assert sum(p4.values()) == pytest.approx(1.0)
+    with pytest.raises(ConfigError, match="views"):
+        VcmClassifier({"views": 3})
 
 
 def test_bad_settings_and_files_name_the_key(run, tmp_path):

@@ -38,6 +38,9 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=20, help="latency runs after warm-up")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
+        "--views", type=int, choices=(1, 2, 4, 8), default=1, help="test-time views (classifier 'views')"
+    )
+    parser.add_argument(
         "--latency-video", type=Path, default=None, help="default: the test video nearest 5 s"
     )
     parser.add_argument(
@@ -116,9 +119,8 @@ def threshold_sweep(confidence, right, thresholds=SWEEP) -> list[dict]:
 
 def latency(classifier, video: Path, runs: int) -> dict:
     """Median decode+inference time of one demo, and the two parts apart."""
-    import torch
 
-    from .video import normalise, probe, read_frames, sample_indices
+    from .video import probe, read_frames, sample_indices
 
     loaded = classifier.loaded
     count, fps = probe(video)
@@ -135,10 +137,8 @@ def latency(classifier, video: Path, runs: int) -> dict:
             sample_indices(count, loaded.config.frames, ends=loaded.config.keeps_ends),
             loaded.config.image_size,
         )
-        x = torch.from_numpy(normalise(clip, loaded.normalisation)).unsqueeze(0)
         t1 = time.perf_counter()
-        with torch.inference_mode():
-            loaded.model(x)
+        classifier.probabilities_of(clip)  # normalisation, every test-time view, softmax
         t2 = time.perf_counter()
         decode.append(t1 - t0)
         infer.append(t2 - t1)
@@ -188,6 +188,7 @@ def run_bench(args: argparse.Namespace) -> int:
         report: dict = {
             "machine": machine(),
             "threads": args.threads,
+            "views": args.views,
             "test_set": {"root": str(args.test), "videos": len(test_items)},
             "paper": PAPER,
             "regimes": {},
@@ -212,7 +213,7 @@ def run_bench(args: argparse.Namespace) -> int:
                     k: metrics[k] for k in ("data", "epochs_run", "best_epoch", "stopped_by")
                 }
                 entry["training"]["validation_accuracy"] = metrics.get("validation", {}).get("accuracy")
-            clf = VcmClassifier({"weights": str(weights), "threads": args.threads})
+            clf = VcmClassifier({"weights": str(weights), "threads": args.threads, "views": args.views})
             clf.configure()
             entry["weights"] = str(weights)
             entry["weights_sha256"] = sha256(weights)
@@ -242,7 +243,8 @@ def run_bench(args: argparse.Namespace) -> int:
 def format_report(report: dict) -> str:
     """The report as a few readable lines."""
     mach = report["machine"]
-    lines = [f"machine: {mach['cpu']}, {mach['cores']} cores, {report['threads']} threads"]
+    views = report.get("views", 1)
+    lines = [f"machine: {mach['cpu']}, {mach['cores']} cores, {report['threads']} threads, {views} view(s)"]
     lines.append(f"test set: {report['test_set']['videos']} videos in {report['test_set']['root']}")
     for r, e in report["regimes"].items():
         t = e["test"]

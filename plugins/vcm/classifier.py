@@ -3,6 +3,9 @@
 Settings (cell config ``stages.classifier.settings``):
 
 * ``weights``: path of a ``vcm.pt`` written by ``mlmd train vcm`` (default: the shipped file)
+* ``views``: test-time views averaged (1, 2, 4 or 8: the clip, then turned by half and
+  quarter turns, then mirrored; training saw all eight); default 1. Each view is one more
+  clip through the network, batched together
 * ``threads``: torch intra-op threads (default 1: the 1.2 M-parameter model runs in ~24 ms
   on one core, and two threads stall whenever anything else holds the other core; measured
   28 ms to over 1 s per clip with a training run beside it)
@@ -26,6 +29,22 @@ from mlmd.config import ConfigError
 from mlmd.model import TASKS, VIDEO_TYPES, Demo, JobRequest, TaskLabel
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "vcm.pt"
+#: test-time views by count: (quarter turns, mirrored) of each; the camera looks straight
+#: down, so every one of them is a demo the training augmentation could have made
+VIEWS = {
+    1: ((0, False),),
+    2: ((0, False), (2, False)),
+    4: ((0, False), (1, False), (2, False), (3, False)),
+    8: tuple((t, m) for m in (False, True) for t in range(4)),
+}
+
+
+def view(x, turns: int, mirror: bool):
+    """Clips (B, T, C, H, W) turned by ``turns`` quarter turns, then mirrored left-right."""
+    import torch
+
+    x = torch.rot90(x, turns, dims=(3, 4)) if turns else x
+    return x.flip(4) if mirror else x
 
 
 def task_of(video_type: str, job: JobRequest) -> int:
@@ -91,14 +110,20 @@ class VcmClassifier(Component):
             raise ConfigError(
                 None, "stages.classifier.settings.threads", f"expected a positive integer, got {threads!r}"
             )
-        unknown = set(settings) - {"weights", "threads"}
+        views = settings.get("views", 1)
+        if views not in VIEWS or isinstance(views, bool):
+            raise ConfigError(
+                None, "stages.classifier.settings.views", f"expected one of {sorted(VIEWS)}, got {views!r}"
+            )
+        unknown = set(settings) - {"weights", "threads", "views"}
         if unknown:
             raise ConfigError(
                 None,
                 "stages.classifier.settings",
-                f"unknown settings {sorted(unknown)}; expected weights, threads",
+                f"unknown settings {sorted(unknown)}; expected weights, threads, views",
             )
         self.threads = threads
+        self.views = views
         self.loaded: LoadedModel | None = None
 
     def configure(self) -> None:
@@ -147,9 +172,10 @@ class VcmClassifier(Component):
 
         assert self.loaded is not None
         x = torch.from_numpy(normalise(clip, self.loaded.normalisation)).unsqueeze(0)
+        x = torch.cat([view(x, turns, mirror) for turns, mirror in VIEWS[self.views]])
         with torch.inference_mode():
-            logits = self.loaded.model(x)[0]
-        p = torch.softmax(logits / self.loaded.temperature, dim=0).double().numpy()
+            logits = self.loaded.model(x)
+        p = torch.softmax(logits / self.loaded.temperature, dim=1).mean(dim=0).double().numpy()
         probs = {vt: 0.0 for vt in VIDEO_TYPES}
         for name, value in zip(self.loaded.classes, p, strict=True):
             probs[name] = float(value)
