@@ -12,8 +12,10 @@ probability over what is left,
 
 Probability the classifier gave to no listed type, and tasks not tried, stay in the
 denominator: a demo is only believed more surely when a reading was actually refused.
-Tasks below ``CANDIDATE_FLOOR`` are not tried. Below the cell's threshold the job waits for
-the operator, as it would for an unsure classification.
+A task below ``CANDIDATE_FLOOR`` is never chosen (nor are its demo's pause frames read
+for it); it is still tried, when the choice is unsure, so that its refusal counts. Below
+the cell's threshold the job waits for the operator, as it would for an unsure
+classification.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from dataclasses import dataclass
 from mlmd.components import StageError
 from mlmd.model import VIDEO_TYPES, JobRequest, Prompt, TaskLabel, task_of_video_type
 
-#: a video type this improbable is not tried as the demo's task
+#: a video type this improbable is not chosen as the demo's task
 CANDIDATE_FLOOR = 0.05
 
 
@@ -41,13 +43,13 @@ class TaskChoice:
 
 
 def candidates(
-    label: TaskLabel, job: JobRequest, known: Mapping[int, object]
+    label: TaskLabel, job: JobRequest, known: Mapping[int, object], floor: float = CANDIDATE_FLOOR
 ) -> list[tuple[int, str, float]]:
-    """(task, video type, probability) worth trying, most probable first: the registered
-    tasks of the video types at or above ``CANDIDATE_FLOOR``."""
+    """(task, video type, probability) of the registered tasks the classifier gives at
+    least ``floor``, most probable first."""
     out = []
     for video_type, p in sorted(label.probabilities.items(), key=lambda kv: -kv[1]):
-        if p < CANDIDATE_FLOOR or video_type not in VIDEO_TYPES:
+        if p < floor or p <= 0 or video_type not in VIDEO_TYPES:
             continue  # a type no task is demonstrated with (a classifier's own) is no candidate
         task = task_of_video_type(video_type, job)
         if task in known:
@@ -62,17 +64,20 @@ def choose_task(
     known: Mapping[int, object],
     threshold: float,
 ) -> TaskChoice:
-    """The most probable task whose template reads the demo (``fill(task)`` returns its
-    prompt or raises ``StageError``). Less probable tasks are tried only while the
-    confidence is below ``threshold``. Raises the most probable task's ``StageError`` when
-    no template reads the demo."""
+    """The most probable task at or above ``CANDIDATE_FLOOR`` whose template reads the demo
+    (``fill(task)`` returns its prompt or raises ``StageError``). Less probable tasks, down
+    to any probability, are tried only while the confidence is below ``threshold``.
+    Raises the most probable task's ``StageError`` when no choosable template reads the
+    demo."""
     refused: dict[int, str] = {}
     refused_mass = 0.0
     chosen: tuple[int, str, float, Prompt] | None = None
     first_error: StageError | None = None
-    for task, video_type, p in candidates(label, job, known):
+    for task, video_type, p in candidates(label, job, known, floor=0.0):
         if chosen is not None and _confidence(chosen[2], refused_mass) >= threshold:
             break
+        if chosen is None and p < CANDIDATE_FLOOR:
+            break  # nothing left that could be chosen
         try:
             prompt = fill(task)
         except StageError as exc:
@@ -80,7 +85,7 @@ def choose_task(
             refused_mass += p
             first_error = first_error or exc
             continue
-        if chosen is None:
+        if chosen is None and p >= CANDIDATE_FLOOR:
             chosen = (task, video_type, p, prompt)
     if chosen is None:
         if first_error is not None:

@@ -70,3 +70,15 @@ def test_improbable_types_are_not_tried_and_nouns_make_task_3() -> None:
 def test_when_no_template_reads_the_demo_the_most_probable_tasks_reason_is_raised() -> None:
     with pytest.raises(StageError, match="task 2 cannot read"):
         choose_task(_label(rearrange=0.6, follow_motion=0.4), JOB, _Templates(set()), KNOWN, 0.6)
+
+
+def test_improbable_tasks_are_tried_to_refuse_their_share_but_never_chosen() -> None:
+    # top refused; the runner-up reads it at 5.7%; the rest (below the floor) refuse too
+    label = _label(simple_manipulation=0.894, same_shape=0.057, follow_motion=0.03, rearrange=0.019)
+    fill = _Templates({5})
+    choice = choose_task(label, JOB, fill, KNOWN, 0.6)
+    assert choice.task == 5 and choice.confidence == pytest.approx(0.057 / (1 - 0.894 - 0.03))
+    assert fill.tried == [1, 5, 4]  # sure enough once follow motion refused: rearrange not tried
+    # a reading only below the floor is not taken: the most probable task's reason stands
+    with pytest.raises(StageError, match="task 1 cannot read"):
+        choose_task(label, JOB, _Templates({4}), KNOWN, 0.6)
