@@ -8,7 +8,7 @@ import pytest
 import torch
 from mlmd_plugins.vcm.classifier import DEFAULT_WEIGHTS, load_weights
 from mlmd_plugins.vcm.model import TimeSformer, VcmConfig, count_flops, count_parameters
-from mlmd_plugins.vcm.ship import MAX_BYTES, sha256
+from mlmd_plugins.vcm.ship import MAX_BYTES, manifest_path, sha256
 
 from mlmd.model import VIDEO_TYPES
 
@@ -52,3 +52,17 @@ def test_shipped_benchmark_was_run_on_the_shipped_weights(manifest):
     assert bench["test_set"]["videos"] >= 300
     assert bench["model"]["parameters"] == manifest["parameters"]
     assert bench["latency"]["runs"] >= 20
+
+
+def test_shipped_small_regime_weights_match_their_manifest_and_the_benchmark():
+    small = DEFAULT_WEIGHTS.parent / "vcm_s.pt"
+    m = json.loads(manifest_path(small).read_text())
+    assert m["file"] == "vcm_s.pt" and small.stat().st_size == m["bytes"] <= MAX_BYTES
+    assert sha256(small) == m["sha256"]
+    assert "--per-type 10" in m["command"] and f"--seed {m['seed']}" in m["command"]
+    assert sum(m["data"]["train_by_type"].values()) + sum(m["data"]["val_by_type"].values()) == 50
+    loaded = load_weights(small)
+    assert loaded.config == VcmConfig.from_dict(m["model"])
+    assert loaded.temperature == pytest.approx(m["temperature"])
+    bench = json.loads((DEFAULT_WEIGHTS.parent / "bench.json").read_text())
+    assert bench["regimes"]["S"]["weights_sha256"] == m["sha256"]

@@ -6,9 +6,10 @@ Settings (cell config ``stages.classifier.settings``):
 * ``views``: test-time views averaged (1, 2, 4 or 8: the clip, then turned by half and
   quarter turns, then mirrored; training saw all eight); default 1. Each view is one more
   clip through the network, batched together
-* ``threads``: torch intra-op threads (default 1: the 1.2 M-parameter model runs in ~24 ms
-  on one core, and two threads stall whenever anything else holds the other core; measured
-  28 ms to over 1 s per clip with a training run beside it)
+* ``threads``: torch intra-op threads (default 1: the earlier 1.2 M-parameter conv-stem
+  model ran in ~24 ms on one core, the shipped 1.27 M cnn-stem one (1.52 GFLOPs) in 68 ms
+  with other trainings holding the machine; two threads stall whenever anything else
+  holds the other core: measured 28 ms to over 1 s per clip with a training run beside it)
 
 Tasks 1 and 3 share the ``simple_manipulation`` video type; the job decides: novel
 nouns given -> task 3, else task 1. Whether a label is confident enough is the runner's

@@ -49,7 +49,9 @@ def ship(run: Path, dest: Path = WEIGHTS_DIR, data_note: str = "", name: str = "
         raise ValueError(f"{src}: {src.stat().st_size} bytes, over the {MAX_BYTES} byte limit")
     dest.mkdir(parents=True, exist_ok=True)
     target = dest / name
-    shutil.copyfile(src, target)
+    tmp = target.with_suffix(".tmp")
+    shutil.copyfile(src, tmp)
+    tmp.replace(target)  # atomic: a classifier loading the old file meanwhile reads all of it
     manifest = {
         "file": name,
         "sha256": sha256(target),
