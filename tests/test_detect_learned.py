@@ -326,3 +326,26 @@ def test_training_can_start_from_given_weights(tmp_path: Path) -> None:
     assert convs and all(torch.equal(got[k], want[k]) for k in convs)
     with pytest.raises(DatasetError, match="width"):
         train(dataclasses.replace(cfg, out=str(tmp_path / "r2"), width=16, init=str(start)), progress=False)
+
+
+def test_train_detector_flags_reach_the_training_config(tmp_path, monkeypatch) -> None:
+    import argparse
+
+    from mlmd_plugins.detectors import commands
+    from mlmd_plugins.detectors.learned import train as train_module
+
+    seen = {}
+
+    def fake_train(cfg, progress, resume):
+        seen["cfg"] = cfg
+        return {}
+
+    monkeypatch.setattr(train_module, "train", fake_train)
+    parser = argparse.ArgumentParser()
+    commands.setup_train(parser)
+    data = str(tmp_path / "data.yaml")
+    args = parser.parse_args([data, "--out", str(tmp_path), "--paste", "0", "--ema", "0"])
+    commands.run_train(args)
+    assert (seen["cfg"].paste, seen["cfg"].ema) == (0, 0.0)
+    defaults = parser.parse_args([str(tmp_path / "data.yaml"), "--out", str(tmp_path)])
+    assert (defaults.paste, defaults.ema) == (train_module.TrainConfig.paste, train_module.TrainConfig.ema)

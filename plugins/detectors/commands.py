@@ -25,6 +25,8 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--init", type=Path, default=None, help="start from these weights (a best.pt)")
+    parser.add_argument("--paste", type=int, default=4, help="copy-paste: pieces per view (0: off)")
+    parser.add_argument("--ema", type=float, default=0.995, help="weight averaging decay (0: off)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -50,6 +52,8 @@ def run_train(args: argparse.Namespace) -> int:
             eval_every=args.eval_every,
             threads=args.threads,
             init=str(args.init) if args.init else None,
+            paste=args.paste,
+            ema=args.ema,
         )
         metrics = train(cfg, progress=not args.quiet, resume=args.resume)
     except DatasetError as exc:
