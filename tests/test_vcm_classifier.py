@@ -6,7 +6,7 @@ import json
 
 import pytest
 from mlmd_plugins.vcm import training_items
-from mlmd_plugins.vcm.classifier import VIEWS, VcmClassifier, task_of, view
+from mlmd_plugins.vcm.classifier import VIEWS, VcmClassifier, view
 from mlmd_plugins.vcm.model import VcmConfig
 from mlmd_plugins.vcm.ship import manifest_path, sha256, ship
 from mlmd_plugins.vcm.toy import write_toy_dataset
@@ -14,7 +14,7 @@ from mlmd_plugins.vcm.train import TrainSettings, train
 from mlmd_plugins.vcm.video import probe
 
 from mlmd.config import ConfigError
-from mlmd.model import VIDEO_TYPES, Demo, JobRequest
+from mlmd.model import VIDEO_TYPES, Demo, JobRequest, task_of_video_type
 from mlmd.plugins import Plugins
 
 
@@ -34,9 +34,9 @@ def _job(tmp_path, nouns=()):
 
 
 def test_novel_nouns_turn_the_shared_video_type_into_task_3(tmp_path):
-    assert task_of("simple_manipulation", _job(tmp_path)) == 1
-    assert task_of("simple_manipulation", _job(tmp_path, ["dax", "wug"])) == 3
-    assert [task_of(v, _job(tmp_path)) for v in VIDEO_TYPES[1:]] == [2, 4, 5, 6]
+    assert task_of_video_type("simple_manipulation", _job(tmp_path)) == 1
+    assert task_of_video_type("simple_manipulation", _job(tmp_path, ["dax", "wug"])) == 3
+    assert [task_of_video_type(v, _job(tmp_path)) for v in VIDEO_TYPES[1:]] == [2, 4, 5, 6]
 
 
 def test_classify_returns_calibrated_probabilities_of_all_five_types(run, tmp_path):

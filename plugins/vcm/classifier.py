@@ -27,7 +27,7 @@ import numpy as np
 
 from mlmd.components import Component, ComponentContext, StageError
 from mlmd.config import ConfigError
-from mlmd.model import TASKS, VIDEO_TYPES, Demo, JobRequest, TaskLabel
+from mlmd.model import VIDEO_TYPES, Demo, JobRequest, TaskLabel, task_of_video_type
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "vcm.pt"
 #: test-time views by count: (quarter turns, mirrored) of each; the camera looks straight
@@ -46,16 +46,6 @@ def view(x, turns: int, mirror: bool):
 
     x = torch.rot90(x, turns, dims=(3, 4)) if turns else x
     return x.flip(4) if mirror else x
-
-
-def task_of(video_type: str, job: JobRequest) -> int:
-    """The task a video type stands for in this job (nouns turn task 1 into task 3)."""
-    if video_type == "simple_manipulation":
-        return 3 if job.nouns else 1
-    for task, name in TASKS.items():
-        if name == video_type:
-            return task
-    raise StageError(f"unknown video type {video_type!r}; expected one of {', '.join(VIDEO_TYPES)}")
 
 
 @dataclass
@@ -185,7 +175,11 @@ class VcmClassifier(Component):
     def classify(self, demo: Demo, job: JobRequest) -> TaskLabel:
         probs = self.probabilities_of(self.job_clip(demo))
         video_type = max(probs, key=probs.__getitem__)
-        return TaskLabel(task=task_of(video_type, job), video_type=video_type, probabilities=probs)
+        try:
+            task = task_of_video_type(video_type, job)
+        except ValueError as exc:  # weights trained on classes of their own
+            raise StageError(f"vcm: {exc}") from None
+        return TaskLabel(task=task, video_type=video_type, probabilities=probs)
 
 
 def make_classifier(context: ComponentContext) -> VcmClassifier:
