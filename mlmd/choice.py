@@ -12,9 +12,10 @@ probability over what is left,
 
 Probability the classifier gave to no listed type, and tasks not tried, stay in the
 denominator: a demo is only believed more surely when a reading was actually refused.
-A task below ``CANDIDATE_FLOOR`` is never chosen (nor are its demo's pause frames read
-for it); it is still tried, when the choice is unsure, so that its refusal counts. Below
-the cell's threshold the job waits for the operator, as it would for an unsure
+A task below ``CANDIDATE_FLOOR`` is not chosen on its own (nor are its demo's pause
+frames read for it); it is tried when the choice is unsure, so that its refusal counts,
+and when no likelier template reads the demo it is only proposed: the job waits for the
+operator. Below the cell's threshold the job waits as well, as it would for an unsure
 classification.
 """
 
@@ -40,6 +41,11 @@ class TaskChoice:
     prompt: Prompt
     confidence: float
     refused: Mapping[int, str]
+    proposed_only: bool = False  # below the floor: for the operator to confirm
+
+    def sure(self, threshold: float) -> bool:
+        """Whether the job may go on without the operator."""
+        return not self.proposed_only and self.confidence >= threshold
 
 
 def candidates(
@@ -64,11 +70,10 @@ def choose_task(
     known: Mapping[int, object],
     threshold: float,
 ) -> TaskChoice:
-    """The most probable task at or above ``CANDIDATE_FLOOR`` whose template reads the demo
-    (``fill(task)`` returns its prompt or raises ``StageError``). Less probable tasks, down
-    to any probability, are tried only while the confidence is below ``threshold``.
-    Raises the most probable task's ``StageError`` when no choosable template reads the
-    demo."""
+    """The most probable task whose template reads the demo (``fill(task)`` returns its
+    prompt or raises ``StageError``); below ``CANDIDATE_FLOOR`` only proposed. Less
+    probable tasks are tried only while the confidence is below ``threshold``. Raises the
+    most probable task's ``StageError`` when no template reads the demo."""
     refused: dict[int, str] = {}
     refused_mass = 0.0
     chosen: tuple[int, str, float, Prompt] | None = None
@@ -76,8 +81,6 @@ def choose_task(
     for task, video_type, p in candidates(label, job, known, floor=0.0):
         if chosen is not None and _confidence(chosen[2], refused_mass) >= threshold:
             break
-        if chosen is None and p < CANDIDATE_FLOOR:
-            break  # nothing left that could be chosen
         try:
             prompt = fill(task)
         except StageError as exc:
@@ -85,14 +88,17 @@ def choose_task(
             refused_mass += p
             first_error = first_error or exc
             continue
-        if chosen is None and p >= CANDIDATE_FLOOR:
+        if chosen is None:
             chosen = (task, video_type, p, prompt)
+            if p < CANDIDATE_FLOOR:
+                break  # only a proposal: the operator decides, the rest needs no trying
     if chosen is None:
         if first_error is not None:
             raise first_error
         raise StageError(f"no task template for the classified video type {label.video_type}")
     task, video_type, p, prompt = chosen
-    return TaskChoice(task, video_type, prompt, _confidence(p, refused_mass), refused)
+    confidence = _confidence(p, refused_mass)
+    return TaskChoice(task, video_type, prompt, confidence, refused, proposed_only=p < CANDIDATE_FLOOR)
 
 
 def _confidence(p: float, refused_mass: float) -> float:

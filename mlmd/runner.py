@@ -357,17 +357,22 @@ class JobRunner:
             threshold = self.cell.jobs.min_task_confidence
             choice = choose_task(label, job, fill, templates, threshold)
             prompt = choice.prompt
-            if choice.task != label.task or choice.confidence < threshold:
+            sure = choice.sure(threshold)
+            if choice.task != label.task or not sure:
                 # the job's task is now the templates' reading (confirm settles it)
-                decided = "classifier" if choice.confidence < threshold else "demo"
+                decided = "demo" if sure else "classifier"
                 label = replace(label, task=choice.task, video_type=choice.video_type, decided_by=decided)
                 self.store.save_stage(job.job_id, State.CLASSIFY, label)
-            if choice.confidence < threshold:
+            if not sure:
                 refused = "".join(f"; task {t} does not read it ({why})" for t, why in choice.refused.items())
+                if choice.proposed_only:
+                    given = label.probabilities.get(choice.video_type, 0.0)
+                    said = f"reads the demo, but the classifier gave it only {given:.1%}"
+                else:
+                    said = f"at {choice.confidence:.0%}, below the cell's {threshold:.0%}"
                 return StepResult(
                     Outcome.UNSURE,
-                    f"task {choice.task} ({choice.video_type}) at {choice.confidence:.0%}, below the "
-                    f"cell's {threshold:.0%}{refused}: confirm or override",
+                    f"task {choice.task} ({choice.video_type}) {said}{refused}: confirm or override",
                     {"task": choice.task, "confidence": round(choice.confidence, 4)},
                 )
         record = self.store.folder(job.job_id) / "prompt"

@@ -55,13 +55,13 @@ def test_untried_and_unlisted_mass_keeps_a_reading_unsure() -> None:
     assert fill.tried == [4, 5]  # the next was tried (it might have been refused), then no more
 
 
-def test_improbable_types_are_not_tried_and_nouns_make_task_3() -> None:
+def test_an_improbable_reading_is_only_proposed_and_nouns_make_task_3() -> None:
     fill = _Templates({1, 3})
     low = CANDIDATE_FLOOR / 2
     label = _label(rearrange=1 - low, simple_manipulation=low)
-    with pytest.raises(StageError, match="task 2 cannot read"):
-        choose_task(label, JOB, fill, KNOWN, 0.6)
-    assert fill.tried == [2]
+    choice = choose_task(label, JOB, fill, KNOWN, 0.6)
+    assert (choice.task, fill.tried) == (1, [2, 1])
+    assert choice.confidence == pytest.approx(1.0) and choice.proposed_only and not choice.sure(0.6)
     nouns = JobRequest("j", Path("/tmp"), nouns=("blicket", "wug"))
     choice = choose_task(_label(simple_manipulation=0.9, rearrange=0.1), nouns, _Templates({3}), KNOWN, 0.6)
     assert choice.task == 3
@@ -72,13 +72,14 @@ def test_when_no_template_reads_the_demo_the_most_probable_tasks_reason_is_raise
         choose_task(_label(rearrange=0.6, follow_motion=0.4), JOB, _Templates(set()), KNOWN, 0.6)
 
 
-def test_improbable_tasks_are_tried_to_refuse_their_share_but_never_chosen() -> None:
+def test_improbable_tasks_are_tried_to_refuse_their_share_and_never_chosen_alone() -> None:
     # top refused; the runner-up reads it at 5.7%; the rest (below the floor) refuse too
     label = _label(simple_manipulation=0.894, same_shape=0.057, follow_motion=0.03, rearrange=0.019)
     fill = _Templates({5})
     choice = choose_task(label, JOB, fill, KNOWN, 0.6)
     assert choice.task == 5 and choice.confidence == pytest.approx(0.057 / (1 - 0.894 - 0.03))
     assert fill.tried == [1, 5, 4]  # sure enough once follow motion refused: rearrange not tried
-    # a reading only below the floor is not taken: the most probable task's reason stands
-    with pytest.raises(StageError, match="task 1 cannot read"):
-        choose_task(label, JOB, _Templates({4}), KNOWN, 0.6)
+    assert choice.sure(0.6)
+    # a reading only below the floor is proposed to the operator, never taken alone
+    proposal = choose_task(label, JOB, _Templates({4}), KNOWN, 0.6)
+    assert proposal.task == 4 and proposal.proposed_only and not proposal.sure(0.6)

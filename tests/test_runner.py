@@ -223,3 +223,19 @@ def test_a_task_whose_template_cannot_read_the_demo_gives_way_to_the_next(
     other = new_job(runner, "other", task=4)
     assert runner.run_to_rest(other) == State.FAILED
     assert "task 4's template told to refuse" in runner.journal.get(other).reason
+
+
+def test_a_reading_the_classifier_all_but_ruled_out_waits_for_the_operator(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.98")  # task 4; task 5 gets the other 2%
+    monkeypatch.setenv("MLMD_TEST_RUNNER_UP", "5")
+    monkeypatch.setenv("MLMD_TEST_REFUSE", "4")
+    runner = make_runner(tmp_path, min_task_confidence=0.6)
+    job = new_job(runner, task=4)
+    assert runner.run_to_rest(job) == State.CONFIRM_TASK
+    detail = runner.journal.transitions(job)[-1].detail
+    assert "task 5" in detail and "only 2.0%" in detail and "task 4 does not read it" in detail
+    assert runner.store.load_stage(job, State.CLASSIFY).task == 5  # what a confirm confirms
+    assert runner.operator(job, "confirm") == State.DETECT
+    assert runner.run_to_rest(job) == State.DONE
