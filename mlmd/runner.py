@@ -358,8 +358,8 @@ class JobRunner:
             choice = choose_task(label, job, fill, templates, threshold)
             prompt = choice.prompt
             sure = choice.sure(threshold)
-            if choice.task != label.task or not sure:
-                # the job's task is now the templates' reading (confirm settles it)
+            if choice.task != label.task:
+                # the job's task is now the templates' reading (an unsure one, for confirming)
                 decided = "demo" if sure else "classifier"
                 label = replace(label, task=choice.task, video_type=choice.video_type, decided_by=decided)
                 self.store.save_stage(job.job_id, State.CLASSIFY, label)

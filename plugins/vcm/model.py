@@ -200,8 +200,6 @@ def make_stem(cfg: VcmConfig) -> nn.Module:
     """The patch embedding: frames (N, C, H, W) -> (N, dim, H / patch, W / patch)."""
     if cfg.stem == "linear":
         return nn.Conv2d(cfg.in_channels, cfg.dim, kernel_size=cfg.patch, stride=cfg.patch)
-    if cfg.stem not in STEMS:
-        raise ValueError(f"stem must be one of {', '.join(STEMS)}, got {cfg.stem!r}")
     if cfg.patch & (cfg.patch - 1) or cfg.patch < 4:
         raise ValueError(f"a conv stem needs a power-of-two patch of at least 4, got {cfg.patch}")
     widths = conv_stem_widths(cfg)
