@@ -130,14 +130,24 @@ def test_bad_colour_settings_name_their_key(key: str) -> None:
         detector({key: "much"})
 
 
-def _synthetic_frame(lighting: str, table_kind: str, seed: int):
+def _rendered(objects, lighting: str, table_kind: str, seed: int, **look) -> tuple[SceneCapture, tuple]:
+    """A depthless capture of ``objects`` rendered by the synthetic cell, and the camera."""
     from mlmd_plugins.synthetic.camera import CameraModel
     from mlmd_plugins.synthetic.render import Renderer, sample_look
-    from mlmd_plugins.synthetic.scene import PlacedObject
 
     from tests.test_detect_scenes import sim_cell
 
     cell = sim_cell()
+    rng = np.random.default_rng(seed)
+    look = dataclasses.replace(sample_look(rng, lighting), table_kind=table_kind, **look)
+    frame = Renderer(CameraModel.from_cell(cell), look, cell.table.height, cell.table).render(objects)
+    k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
+    return SceneCapture(frame.rgb, np.zeros(frame.rgb.shape[:2], np.uint16), k, pose), (k, pose)
+
+
+def _synthetic_frame(lighting: str, table_kind: str, seed: int):
+    from mlmd_plugins.synthetic.scene import PlacedObject
+
     floor = shape_of("black_container").floor
     objects = (
         PlacedObject(0, "black_container", 0.33, 0.12, 0.1, 1.0, 0.03, (0.07, 0.07, 0.08)),
@@ -146,11 +156,8 @@ def _synthetic_frame(lighting: str, table_kind: str, seed: int):
         PlacedObject(3, "letter_e", 0.48, 0.10, 1.0, 1.0, 0.015, (0.12, 0.30, 0.78)),
         PlacedObject(4, "hexagon", 0.30, -0.10, 0.3, 1.0, 0.025, (0.80, 0.12, 0.10)),
     )
-    rng = np.random.default_rng(seed)
-    look = dataclasses.replace(sample_look(rng, lighting), table_kind=table_kind)
-    frame = Renderer(CameraModel.from_cell(cell), look, cell.table.height, cell.table).render(objects)
-    k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
-    return SceneCapture(frame.rgb, np.zeros(frame.rgb.shape[:2], np.uint16), k, pose), objects, (k, pose)
+    capture, camera = _rendered(objects, lighting, table_kind, seed)
+    return capture, objects, camera
 
 
 @pytest.mark.parametrize(
@@ -191,3 +198,51 @@ def test_a_shadow_across_an_object_in_a_container_keeps_its_class(name: str) -> 
     part = Prism(name, 0.40, 0.05, 0.3, colour=(230, 110, 20), z=shape_of("white_container").floor)
     scene = detector().detect(depthless(_shadow(draw_scene([container, part]), part)))
     assert sorted(o.class_name for o in scene.objects) == sorted([name, "white_container"])
+
+
+def _nearest(scene, truth):
+    same = [o for o in scene.objects if o.class_name == truth.class_name]
+    assert same, f"no {truth.class_name} found"
+    return min(same, key=lambda o: math.hypot(o.position[0] - truth.x, o.position[1] - truth.y))
+
+
+@pytest.mark.parametrize("lighting", ["bright", "dim"])
+@pytest.mark.parametrize(
+    ("name", "colour"), [("flower", (0.94, 0.47, 0.61)), ("pentagon", (0.95, 0.55, 0.25))]
+)
+def test_a_pale_part_in_a_white_container_is_found_without_depth(lighting, name, colour) -> None:
+    # a pink or orange part on a white floor is within the container's own colour
+    # tolerance (which allows for its shaded walls); against the floor's colour it is not
+    from mlmd_plugins.synthetic.scene import PlacedObject
+
+    floor = shape_of("white_container").floor
+    objects = (
+        PlacedObject(0, "white_container", 0.40, 0.05, 0.1, 1.0, 0.03, (0.88, 0.9, 0.87)),
+        PlacedObject(1, name, 0.39, 0.04, 0.6, 1.0, 0.02, colour, z=floor),
+    )
+    capture, _ = _rendered(objects, lighting, "cutting_mat", seed=5)
+    scene = detector().detect(capture)
+    assert sorted(o.class_name for o in scene.objects) == sorted([name, "white_container"])
+    part = _nearest(scene, objects[1])
+    assert math.hypot(part.position[0] - 0.39, part.position[1] - 0.04) < 0.004
+
+
+@pytest.mark.parametrize("lighting", ["bright", "dim"])
+def test_black_containers_joined_by_their_shadows_are_found_apart(lighting: str) -> None:
+    # a low light casts long shadows, as dark as a black container on the table's colour:
+    # joined, a container and its shadow are too large for one, two containers one
+    from mlmd_plugins.synthetic.scene import PlacedObject
+
+    black = (0.07, 0.07, 0.08)
+    objects = (
+        PlacedObject(0, "black_container", 0.33, 0.10, 0.1, 1.0, 0.03, black),
+        PlacedObject(1, "black_container", 0.33, -0.055, -0.05, 1.0, 0.03, black),
+        PlacedObject(2, "black_container", 0.52, 0.0, 0.3, 1.0, 0.03, black),
+    )
+    look = {"light_elevation": 0.75, "light_azimuth": 1.3, "shadow_strength": 0.6}
+    capture, _ = _rendered(objects, lighting, "cutting_mat", seed=7, **look)
+    scene = detector().detect(capture)
+    assert [o.class_name for o in scene.objects] == ["black_container"] * 3
+    for truth in objects:
+        obj = _nearest(scene, truth)
+        assert math.hypot(obj.position[0] - truth.x, obj.position[1] - truth.y) < 0.012

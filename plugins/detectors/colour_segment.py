@@ -14,7 +14,9 @@ table under it:
 Objects are what differs from the table: ``foreground = chroma > chroma_min or ratio >
 light_ratio or ratio < dark_ratio``. Containers are the large foreground components;
 each keeps the pixels of its own colour (a container's rim, walls and floor share one),
-filled, so the objects inside it stay apart from it. Dragged objects are what is left of
+filled, so the objects inside it stay apart from it; inside a light container, what is
+off its floor's own colour is an object (the floor is lit, its colour well measured); a
+dark container too large for one is cut from its shadow by brightness. Dragged objects are what is left of
 the bright or coloured pixels (never the merely dark: shadows are dark). Components that
 touch the image border (the demonstrator's arm comes in from there) or are larger than
 any catalogue object are not objects.
@@ -40,6 +42,7 @@ class ColourSettings:
     blur_sigma: float = 1.0  # pixels: noise suppression before any threshold
     container_sigma: float = 2.5  # pixels: the coarser view containers are found on
     floor_dark: float = 0.86  # in a light container: darker than this times its floor, an object
+    floor_chroma: float = 0.1  # ...or further off its floor's own colour than this, an object
 
 
 @dataclass(frozen=True)
@@ -187,7 +190,7 @@ def segment_colour(
         # containers joins them; each container's own colour leaves the rest out, and
         # what still touches the border is no container
         for blob in _containers(
-            image, table.level, chroma, labels == label, stats[label], settings, container_area_px
+            image, table.level, ratio_s, chroma, labels == label, stats[label], settings, container_area_px
         ):
             x0, y0 = blob.offset
             mh, mw = blob.mask.shape
@@ -195,10 +198,10 @@ def segment_colour(
             if _piece_touches_border(blob.mask, blob.offset, w, h):
                 continue
             inside[y0 : y0 + mh, x0 : x0 + mw] |= filled
-            foreign[y0 : y0 + mh, x0 : x0 + mw] |= filled & ~blob.own
-            foreign[y0 : y0 + mh, x0 : x0 + mw] |= _darker_than_floor(
+            unlike = _unlike_floor(
                 image[y0 : y0 + mh, x0 : x0 + mw], ratio[y0 : y0 + mh, x0 : x0 + mw], blob, settings
             )
+            foreign[y0 : y0 + mh, x0 : x0 + mw] |= filled & ~blob.own if unlike is None else unlike
             blobs.append(Blob(blob.mask, blob.offset, True))
     # dragged objects: off the table's colour outside containers, off the container's inside
     small = np.where(inside, foreign, col).astype(np.uint8)
@@ -272,40 +275,61 @@ class _ContainerBlob:
     offset: tuple[int, int]
 
 
-def _darker_than_floor(
+def _unlike_floor(
     crop: np.ndarray, ratio: np.ndarray, blob: _ContainerBlob, settings: ColourSettings
-) -> np.ndarray:
-    """Inside a light container, what is clearly darker than its floor: a grey object on a
-    white floor shares the floor's colour, not its brightness. (Dark containers are left
-    alone: on their floor, noise is as large as such a step.)"""
+) -> np.ndarray | None:
+    """Inside a light container, what differs from its floor: a hue off the floor's own
+    colour (a pink part on a white floor is within the container's colour tolerance, which
+    must allow for the shading of its walls), or clearly darker (a grey object on a white
+    floor shares the floor's colour, not its brightness); shadows and the walls' shaded
+    faces are neither. ``None`` for a dark container: on its floor noise is as large as
+    such a step, and only the container's colour tolerance can tell an object."""
     filled = blob.mask > 0
     inner = cv2.erode(blob.mask, np.ones((7, 7), np.uint8)) > 0  # not the rim and its edge
     floor = inner & blob.own
     if not floor.any():
-        return np.zeros_like(filled)
+        return None
     level = float(np.median(ratio[floor]))
     if level < settings.light_ratio:
-        return np.zeros_like(filled)
+        return None
+    floor_colour = np.median(crop[floor], axis=0)
+    direction = floor_colour / max(float(np.linalg.norm(floor_colour)), 1e-6)
+    along = crop @ direction
+    off = np.sqrt((np.einsum("...c,...c->...", crop, crop) - along * along).clip(0))
+    hued = _hued(off / np.maximum(along, 1.0), inner, settings.floor_chroma)
     dark = (inner & (ratio < settings.floor_dark * level)).astype(np.uint8)
     # the shaded strips along the walls are thin: an object is not
     dark = cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
     # nor is what runs into the walls (their shaded faces) or into an object found by its
     # colour (that object's shaded sides)
-    floor_colour = np.median(crop[floor], axis=0)
-    direction = floor_colour / max(float(np.linalg.norm(floor_colour)), 1e-6)
-    along = crop @ direction
-    off = np.sqrt((np.einsum("...c,...c->...", crop, crop) - along * along).clip(0))
     hue = filled & (off > settings.own_chroma * np.maximum(along, 1.0))
-    coloured = cv2.dilate(hue.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    coloured = cv2.dilate((hue | hued).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     edge = inner & ~(cv2.erode(inner.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
     n, labels = cv2.connectedComponents(dark, connectivity=8)
     if n < 2:
-        return np.zeros_like(filled)
+        return hued
     bad = np.unique(labels[(coloured | edge) & (dark > 0)])
     keep = np.ones(n, bool)
     keep[0] = False
     keep[bad] = False
-    return keep[labels]
+    return hued | keep[labels]
+
+
+def _hued(off_floor: np.ndarray, inner: np.ndarray, threshold: float) -> np.ndarray:
+    """The objects whose hue is off the floor's (``off_floor``: chroma over brightness
+    against the floor's colour) by more than ``threshold``, each cut at half its own
+    hue: the floor is lit and its colour well measured, so a low threshold finds even a
+    pale part, but blurred into the floor a part's edge (and a letter's narrow gaps) is
+    that pale too."""
+    found = (inner & (off_floor > threshold)).astype(np.uint8)
+    found = cv2.morphologyEx(found, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    n, labels = cv2.connectedComponents(found, connectivity=8)
+    out = np.zeros(inner.shape, bool)
+    for i in range(1, n):
+        part = labels == i
+        cut = max(threshold, 0.5 * float(np.percentile(off_floor[part], 90)))
+        out |= part & (off_floor > cut)
+    return out
 
 
 def _colours(crop: np.ndarray, comp: np.ndarray, min_count: float) -> list[np.ndarray]:
@@ -331,6 +355,7 @@ def _colours(crop: np.ndarray, comp: np.ndarray, min_count: float) -> list[np.nd
 def _containers(
     image: np.ndarray,
     table_level: np.ndarray,
+    table_ratio: np.ndarray,
     table_chroma: np.ndarray,
     component: np.ndarray,
     stats_row: np.ndarray,
@@ -347,6 +372,7 @@ def _containers(
     comp = component[y0:y1, x0:x1]
     crop = image[y0:y1, x0:x1]
     level = table_level[y0:y1, x0:x1]
+    against_table = table_ratio[y0:y1, x0:x1]
     off_table = table_chroma[y0:y1, x0:x1]
     found: list[_ContainerBlob] = []
     taken = np.zeros(comp.shape, bool)
@@ -359,20 +385,62 @@ def _containers(
         typical = float(np.median(off_table[own]))
         if typical > 0.1:
             own &= off_table > 0.5 * typical
-        own_u8 = cv2.morphologyEx(own.astype(np.uint8) * 255, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(own_u8, connectivity=8)
-        for i in range(1, n):
-            if stats[i, cv2.CC_STAT_AREA] < 0.3 * area_px:
-                continue
-            piece = labels == i
+        for piece in _pieces(own, area_px):
             if taken[piece].mean() > 0.5:
                 continue  # the same surface again, from another of the component's colours
-            filled = fill_holes(piece.astype(np.uint8) * 255)
-            if cv2.countNonZero(filled) < 0.5 * area_px:
-                continue
             taken |= piece
-            found.append(_ContainerBlob(filled, own & (filled > 0), (x0, y0)))
+            for outline in _outlines(piece, against_table, area_px):
+                # what lies inside is told by the container's own colour, lit rim included
+                found.append(_ContainerBlob(outline, own & (outline > 0), (x0, y0)))
     return found
+
+
+#: a container piece larger than this times the smallest container's footprint is more than
+#: one container, or a container and its shadow
+MAX_CONTAINER_AREA = 1.3
+
+
+def _outlines(piece: np.ndarray, ratio: np.ndarray, area_px: float) -> list[np.ndarray]:
+    """The filled outlines of the containers a piece of one colour holds: itself, or when
+    it is too large for one, what is left without the shadows (a dark container joined by
+    its own shadow, or two by theirs), each at least half a container's footprint."""
+    filled = fill_holes(piece.astype(np.uint8) * 255)
+    outlines = [filled]
+    if cv2.countNonZero(filled) > MAX_CONTAINER_AREA * area_px:
+        body = _without_shadow(piece, ratio)
+        outlines = [fill_holes(p.astype(np.uint8) * 255) for p in _pieces(body, area_px)]
+    return [o for o in outlines if cv2.countNonZero(o) >= 0.5 * area_px]
+
+
+def _pieces(own: np.ndarray, area_px: float) -> list[np.ndarray]:
+    """The connected pieces of a container's colour mask that may be a container."""
+    own_u8 = cv2.morphologyEx(own.astype(np.uint8) * 255, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(own_u8, connectivity=8)
+    return [labels == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= 0.3 * area_px]
+
+
+#: a dark piece is a container and its shadow when its pixels fall into two brightness
+#: groups, the darker one at most this fraction of the lighter one's brightness
+SHADOW_SPLIT = 0.7
+
+
+def _without_shadow(own: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """A dark container's pixels without the shadow it casts (and that of a neighbour),
+    when they are clearly two groups by brightness (``ratio`` to the table): a black
+    container and its shadow share a colour, not a brightness, and joined they make one
+    piece too large for a container, or two containers one."""
+    values = ratio[own]
+    if values.size < 100 or float(np.median(values)) > 1.0:
+        return own  # only dark pieces cast a look-alike shadow
+    scaled = np.clip(values * 255.0, 0, 255).astype(np.uint8).reshape(-1, 1)
+    cut, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    cut /= 255.0
+    dark, light = values[values < cut], values[values >= cut]
+    if dark.size < 0.3 * values.size or light.size == 0:
+        return own
+    if float(np.mean(dark)) > SHADOW_SPLIT * float(np.mean(light)):
+        return own  # one surface, however shaded
+    return own & (ratio < cut)
 
 
 def _own(
