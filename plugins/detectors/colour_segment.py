@@ -14,12 +14,12 @@ table under it:
 Objects are what differs from the table: ``foreground = chroma > chroma_min or ratio >
 light_ratio or ratio < dark_ratio``. Containers are the large foreground components;
 each keeps the pixels of its own colour (a container's rim, walls and floor share one),
-filled, so the objects inside it stay apart from it; inside a light container, what is
-off its floor's own colour is an object (the floor is lit, its colour well measured); a
-dark container too large for one is cut from its shadow by brightness. Dragged objects are what is left of
-the bright or coloured pixels (never the merely dark: shadows are dark). Components that
-touch the image border (the demonstrator's arm comes in from there) or are larger than
-any catalogue object are not objects.
+filled, so the objects inside it stay apart from it. Inside a light container, what is
+off its floor's own colour is an object (the floor is lit, its colour well measured). A
+dark piece too large for one container is cut from its shadow by brightness. Dragged
+objects are what is left of the bright or coloured pixels (never the merely dark:
+shadows are dark). Components that touch the image border (the demonstrator's arm comes
+in from there) or are larger than any catalogue object are not objects.
 """
 
 from __future__ import annotations
