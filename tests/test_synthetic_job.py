@@ -85,6 +85,26 @@ def test_hand_occludes_the_carried_object(cell):
     assert seen_covered < 0.3 * seen_bare
 
 
+@pytest.mark.parametrize(("task", "seed"), [(4, 2), (6, 0), (6, 5)])
+def test_at_a_pause_the_hand_leaves_the_object_in_view(cell, task, seed):
+    # the operator's protocol: at each demonstrated position let go and hold still where
+    # the camera sees the object (these seeds had the hand over or against it at 13 cm)
+    from mlmd_plugins.synthetic.render import HAND_ID
+
+    job = make_job(task, seed, "bright", cell)
+    renderer = job.demo_renderer
+    pauses = [c for c in job.script.carries if c.pause is not None]
+    assert pauses
+    for carry in pauses:
+        objects, hand = job.script.objects_at(carry.pause)
+        layers = hand_layers(hand, job.script.demonstrator, renderer.look, float(renderer.camera.centre[2]))
+        bare, seen = renderer.render(objects, noise=False), renderer.render(objects, layers, noise=False)
+        part = bare.ids == carry.object_id + 1
+        assert (seen.ids == carry.object_id + 1).sum() == part.sum()
+        away = cv2.distanceTransform((seen.ids != HAND_ID).astype(np.uint8), cv2.DIST_L2, 3)
+        assert float(away[part].min()) > 20  # pixels between the hand and the object
+
+
 def test_same_seed_same_bytes(cell, tmp_path):
     a = write_job_folder(tmp_path / "a", 1, 5, "bright", cell)
     b = write_job_folder(tmp_path / "b", 1, 5, "bright", cell)

@@ -100,6 +100,13 @@ def _angle_to(a: float, b: float) -> float:
     return a + (b - a + math.pi) % (2 * math.pi) - math.pi
 
 
+#: How far the hand steps back from a demonstrated position to hold still (m). The fingers
+#: reach 8 cm past the grasp point and, 16 cm above the table, look half as large again to
+#: the camera: at 13 cm the hand still covered or touched the object in 14 of 110 pauses
+#: (tasks 4 and 6, seeds 0-19), at 20 cm in none.
+PAUSE_STEP_BACK_M = 0.20
+
+
 def plan_demo(layout: TaskLayout, rng: np.random.Generator, who: Demonstrator) -> DemoScript:
     """A natural-looking timeline for the layout's transfers, between 2 and ~10 s long."""
     speed = float(rng.uniform(0.22, 0.5))  # m/s of the grasp point over long moves
@@ -164,7 +171,7 @@ def plan_demo(layout: TaskLayout, rng: np.random.Generator, who: Demonstrator) -
         pause = None
         if tr.pause:
             # step back towards the demonstrator so the object shows, and hold still
-            back = np.array([*(here[:2] + out_dir * 0.13), 0.16])
+            back = np.array([*(here[:2] + out_dir * PAUSE_STEP_BACK_M), 0.16])
             move(back, dur=float(rng.uniform(0.35, 0.5)), arc=0.0)
             hold_s = float(rng.uniform(0.6, 1.1))
             pause = t + hold_s / 2
