@@ -246,3 +246,26 @@ def test_black_containers_joined_by_their_shadows_are_found_apart(lighting: str)
     for truth in objects:
         obj = _nearest(scene, truth)
         assert math.hypot(obj.position[0] - truth.x, obj.position[1] - truth.y) < 0.012
+
+
+def test_a_pale_part_against_a_white_container_wall_is_found_in_a_demo_pause() -> None:
+    # the second stop of a synthetic task-6 demo: a grey-lilac round lies in a corner of a
+    # white container, hardly off the floor's colour, only darker, like the shaded faces
+    # of the walls it touches; joined to them it was no object
+    from mlmd_plugins.synthetic.hand import hand_layers
+    from mlmd_plugins.synthetic.job import make_job
+
+    from tests.test_detect_scenes import sim_cell
+
+    cell = sim_cell()
+    job = make_job(6, 9, "bright", cell)
+    carry = [c for c in job.script.carries if c.pause is not None][1]
+    objects, hand = job.script.objects_at(carry.pause)
+    renderer = job.demo_renderer
+    layers = hand_layers(hand, job.script.demonstrator, renderer.look, float(renderer.camera.centre[2]))
+    frame = renderer.render(objects, layers)
+    k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
+    scene = detector().detect(SceneCapture(frame.rgb, np.zeros(frame.rgb.shape[:2], np.uint16), k, pose))
+    part = next(o for o in objects if o.id == carry.object_id)
+    found = _nearest(scene, part)
+    assert math.hypot(found.position[0] - part.x, found.position[1] - part.y) < 0.004

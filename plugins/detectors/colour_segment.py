@@ -297,22 +297,26 @@ def _unlike_floor(
     along = crop @ direction
     off = np.sqrt((np.einsum("...c,...c->...", crop, crop) - along * along).clip(0))
     hued = _hued(off / np.maximum(along, 1.0), inner, settings.floor_chroma)
-    dark = (inner & (ratio < settings.floor_dark * level)).astype(np.uint8)
-    # the shaded strips along the walls are thin: an object is not
+    # the walls' shaded faces lie in a band along them: what is darker there is no object
+    # (an object against a wall is found by the rest of it)
+    off_walls = cv2.erode(inner.astype(np.uint8), np.ones((WALL_BAND_PX, WALL_BAND_PX), np.uint8)) > 0
+    dark = (off_walls & (ratio < settings.floor_dark * level)).astype(np.uint8)
     dark = cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
-    # nor is what runs into the walls (their shaded faces) or into an object found by its
-    # colour (that object's shaded sides)
+    # nor is what runs into an object found by its colour (that object's shaded sides)
     hue = filled & (off > settings.own_chroma * np.maximum(along, 1.0))
     coloured = cv2.dilate((hue | hued).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    edge = inner & ~(cv2.erode(inner.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
     n, labels = cv2.connectedComponents(dark, connectivity=8)
     if n < 2:
         return hued
-    bad = np.unique(labels[(coloured | edge) & (dark > 0)])
+    bad = np.unique(labels[coloured & (dark > 0)])
     keep = np.ones(n, bool)
     keep[0] = False
     keep[bad] = False
     return hued | keep[labels]
+
+
+#: the walls' shaded faces lie within half this (px) of a light container's floor edge
+WALL_BAND_PX = 21
 
 
 def _hued(off_floor: np.ndarray, inner: np.ndarray, threshold: float) -> np.ndarray:
@@ -404,12 +408,31 @@ def _outlines(piece: np.ndarray, ratio: np.ndarray, area_px: float) -> list[np.n
     """The filled outlines of the containers a piece of one colour holds: itself, or when
     it is too large for one, what is left without the shadows (a dark container joined by
     its own shadow, or two by theirs), each at least half a container's footprint."""
-    filled = fill_holes(piece.astype(np.uint8) * 255)
+    filled = _outline(piece)
     outlines = [filled]
     if cv2.countNonZero(filled) > MAX_CONTAINER_AREA * area_px:
         body = _without_shadow(piece, ratio)
-        outlines = [fill_holes(p.astype(np.uint8) * 255) for p in _pieces(body, area_px)]
+        outlines = [_outline(p) for p in _pieces(body, area_px)]
     return [o for o in outlines if cv2.countNonZero(o) >= 0.5 * area_px]
+
+
+#: a container's outline is its piece's convex hull when that adds at most this fraction
+BAY_LIMIT = 0.25
+
+
+def _outline(piece: np.ndarray) -> np.ndarray:
+    """A container's filled outline (uint8 0/255): its piece with the holes filled, and the
+    bays closed that a shadow across its floor or fingers on its rim cut into it (an
+    object there would otherwise be outside the container); containers are convex."""
+    filled = fill_holes(piece.astype(np.uint8) * 255)
+    points = cv2.findNonZero(filled)
+    if points is None:
+        return filled
+    hull = np.zeros_like(filled)
+    cv2.fillConvexPoly(hull, cv2.convexHull(points), 255)
+    if cv2.countNonZero(hull) > (1 + BAY_LIMIT) * cv2.countNonZero(filled):
+        return filled  # not one container with a bay: leave it to the size checks
+    return hull
 
 
 def _pieces(own: np.ndarray, area_px: float) -> list[np.ndarray]:
