@@ -24,7 +24,7 @@ from mlmd_plugins.vcm.dataset import (
 )
 from mlmd_plugins.vcm.model import TimeSformer, VcmConfig
 from mlmd_plugins.vcm.toy import write_toy_dataset
-from mlmd_plugins.vcm.train import TrainSettings, lr_factor, param_groups, train
+from mlmd_plugins.vcm.train import MIN_CALIBRATION_VIDEOS, TrainSettings, lr_factor, param_groups, train
 from mlmd_plugins.vcm.video import normalise
 
 from mlmd.components import StageError
@@ -162,7 +162,10 @@ def test_training_run_writes_its_files_and_resumes_after_a_kill(toy, tmp_path):
     assert metrics["epochs_run"] == 3 and len(metrics["history"]) == 3
     assert metrics["history"][0] == first["history"][0]
     saved = json.loads((out / "metrics.json").read_text())
-    assert saved["validation"]["videos"] == len(val) and 0.5 <= saved["temperature"] <= 10
+    assert saved["validation"]["videos"] == len(val)
+    # 6 validation videos are too few to calibrate on: the network's own softmax is kept
+    assert len(val) < MIN_CALIBRATION_VIDEOS
+    assert saved["temperature"] == 1.0 and "fewer than" in saved["temperature_note"]
     assert set(saved["validation"]["recall"]) == {
         "simple_manipulation",
         "rearrange",

@@ -47,6 +47,13 @@ from .video import normalise
 
 WEIGHTS_FORMAT = 1
 
+#: Temperature scaling is fitted only on at least this many validation videos (5 per
+#: video type). On fewer it is noise: the 10-per-type regime's 10 validation videos, all
+#: right, drove T to its lower bound (0.5), which on the 300-demo test set doubled the
+#: demos whose true type got under 5 % (54 against 27 at T = 1) and raised the NLL from
+#: 0.84 to 1.22.
+MIN_CALIBRATION_VIDEOS = 25
+
 
 @dataclass(frozen=True)
 class TrainSettings:
@@ -71,6 +78,18 @@ class TrainSettings:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def _with_defaults(saved: dict, defaults: dict) -> dict:
+    """Saved settings with the keys added since they were saved at their defaults: a run
+    from before a setting existed is the run that setting's default would make."""
+    out = dict(saved)
+    for key, value in defaults.items():
+        if key not in out:
+            out[key] = value
+        elif isinstance(value, dict) and isinstance(out[key], dict):
+            out[key] = _with_defaults(out[key], value)
+    return out
 
 
 def lr_factor(step: int, total: int, warmup: int) -> float:
@@ -232,13 +251,17 @@ def train(
     last = out / "last.pt"
     if resume and last.is_file():
         ck = torch.load(last, map_location="cpu", weights_only=False)
-        if ck["settings"] != settings.to_dict() or ck["data"] != data_id:
+        if (
+            _with_defaults(ck["settings"], TrainSettings().to_dict()) != settings.to_dict()
+            or ck["data"] != data_id
+        ):
             raise ValueError(
                 f"{last}: belongs to a run with other settings or data; use a new --out or --restart"
             )
         model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
         state = ck["state"]
+        if not (finish or state["stopped"] or state["epoch"] >= settings.epochs):
+            opt.load_state_dict(ck["optimizer"])  # a run that trains on needs its optimiser
         rng.bit_generator.state = ck["rng"]
         torch.set_rng_state(ck["torch_rng"])
         log(f"resumed {last} at epoch {state['epoch']}")
@@ -325,7 +348,12 @@ def train(
     if len(val_clips):
         logits = predict_logits(model, val_clips, settings)
         labels = val_clips.labels
-        temperature = fit_temperature(logits, torch.from_numpy(labels))
+        if len(val_clips) >= MIN_CALIBRATION_VIDEOS:
+            temperature = fit_temperature(logits, torch.from_numpy(labels))
+        else:
+            metrics["temperature_note"] = (
+                f"not fitted: {len(val_clips)} validation videos, fewer than {MIN_CALIBRATION_VIDEOS}"
+            )
         metrics["validation"] = evaluation(logits, labels, temperature, [it.lighting for it in val_items])
         write_confusion_png(
             out / "confusion.png",
