@@ -188,6 +188,25 @@ def test_training_run_writes_its_files_and_resumes_after_a_kill(toy, tmp_path):
         train(tr, val, TrainSettings(model=TINY, epochs=4), out, progress=False, log=lambda s: None)
 
 
+def test_a_run_saved_before_a_setting_existed_finishes_as_that_settings_default(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    settings = TrainSettings(model=TINY, epochs=1, batch_size=8, warmup_epochs=1, lr=2e-3)
+    out = tmp_path / "run"
+    train(tr, val, settings, out, progress=False, log=lambda s: None)
+    ck = torch.load(out / "last.pt", weights_only=False)
+    # as written by an older version: no stem learning rate, no pooling choice, and an
+    # optimiser whose parameter groups this version would lay out otherwise
+    del ck["settings"]["stem_lr_scale"], ck["settings"]["model"]["pool"]
+    ck["optimizer"]["param_groups"] = ck["optimizer"]["param_groups"][:1]
+    torch.save(ck, out / "last.pt")
+    said = []
+    metrics = train(tr, val, settings, out, progress=False, log=said.append, finish=True)
+    assert any(s.startswith("resumed") for s in said) and metrics["epochs_run"] == 1
+    other = TrainSettings(model=TINY, epochs=1, batch_size=8, warmup_epochs=1, lr=2e-3, stem_lr_scale=3.0)
+    with pytest.raises(ValueError, match="other settings"):
+        train(tr, val, other, out, progress=False, log=lambda s: None, finish=True)
+
+
 def test_temperature_scaling_tempers_overconfident_logits():
     gen = torch.Generator().manual_seed(0)
     labels = torch.randint(0, 5, (400,), generator=gen)
