@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from mlmd.jobfiles import JobStore
 from mlmd.model import TASKS
 
 LIGHTINGS = ("bright", "dim")
@@ -89,6 +90,11 @@ def setup(parser: argparse.ArgumentParser) -> None:
         default=1,
         help="processes that render missing job folders (the jobs themselves run one at a time, "
         "so that their stage times are not shared)",
+    )
+    parser.add_argument(
+        "--keep-jobs",
+        action="store_true",
+        help="keep every job's state under --out/runs (by default only the failed jobs' are kept)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -245,7 +251,6 @@ def run_job(setup: Setup, plugins, folder: Path, job_id: str, state: Path) -> Jo
     """One job through the runner, judged by the folder's ground truth."""
     from mlmd_plugins.synthetic.truth import GroundTruth, placement_error, succeeded
 
-    from mlmd.jobfiles import JobStore
     from mlmd.journal import Journal
     from mlmd.machine import State
     from mlmd.runner import JobRunner
@@ -383,6 +388,10 @@ def run(args: argparse.Namespace) -> int:
                 job_id = f"{method}-{lighting}-t{task}-s{seed:04d}"
                 r = run_job(setup, plugins, folder, job_id, runs / method)
                 results[method].append(r)
+                if r.success and not args.keep_jobs:
+                    # a job's state is about 10 MB (key frames, the scene): a run of the
+                    # issue's size would hold 20 GB; the failures are what is read again
+                    shutil.rmtree(JobStore(runs / method / "jobs").folder(job_id), ignore_errors=True)
                 if not args.quiet:
                     verdict = "success" if r.success else f"fail ({r.state}: {r.reason[:100]})"
                     print(f"{METHODS[method]:14} task {task} seed {seed} {lighting}: {verdict}", flush=True)
