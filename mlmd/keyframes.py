@@ -50,11 +50,14 @@ class StillMoment:
 
 
 def _small(rgb: np.ndarray) -> np.ndarray:
-    # Striding first makes the area resize four times cheaper; the blur removes the aliasing.
-    stride = max(1, min(rgb.shape[:2]) // (2 * SMALL))
-    small = cv2.resize(rgb[::stride, ::stride], (SMALL, SMALL), interpolation=cv2.INTER_AREA)
-    grey = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
-    return cv2.GaussianBlur(grey.astype(np.float32), (5, 5), 0)
+    # Grey first (converting a whole contiguous frame is fast, copying a strided view is
+    # not), then a Gaussian pyramid halves it without aliasing, then the area resize:
+    # 16 ms for a 9 s demo's 88 samples, where striding the colour frame took 46.
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    while min(grey.shape[:2]) >= 2 * SMALL:
+        grey = cv2.pyrDown(grey)
+    small = cv2.resize(grey, (SMALL, SMALL), interpolation=cv2.INTER_AREA)
+    return cv2.GaussianBlur(small.astype(np.float32), (5, 5), 0)
 
 
 def changed(a: np.ndarray, b: np.ndarray) -> float:
