@@ -129,7 +129,7 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
         if not job_result["success"]:
             assert cell["failures"], "a failed job must say why"
         # only a failed job's state is kept to be read again (each is about 10 MB)
-        (kept,) = [p.exists() for p in out.glob(f"runs/*/{method}/jobs/{method}-bright-t1-s0000")] or [False]
+        kept = any(out.glob(f"runs/*/{method}/jobs/{method}-bright-t1-s0000"))
         assert kept == (not job_result["success"])
     text = (out / "bench_tasks.md").read_text()
     assert "| 1 simple manipulation |" in text and "(68%)" in text and "(96%)" in text

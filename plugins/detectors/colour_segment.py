@@ -275,6 +275,10 @@ class _ContainerBlob:
     offset: tuple[int, int]
 
 
+#: the walls' shaded faces lie within half this (px) of a light container's floor edge
+WALL_BAND_PX = 21
+
+
 def _unlike_floor(
     crop: np.ndarray, ratio: np.ndarray, blob: _ContainerBlob, settings: ColourSettings
 ) -> np.ndarray | None:
@@ -296,14 +300,15 @@ def _unlike_floor(
     direction = floor_colour / max(float(np.linalg.norm(floor_colour)), 1e-6)
     along = crop @ direction
     off = np.sqrt((np.einsum("...c,...c->...", crop, crop) - along * along).clip(0))
-    hued = _hued(off / np.maximum(along, 1.0), inner, settings.floor_chroma)
+    off_floor = off / np.maximum(along, 1.0)  # chroma over brightness, against the floor's colour
+    hued = _hued(off_floor, inner, settings.floor_chroma)
     # the walls' shaded faces lie in a band along them: what is darker there is no object
     # (an object against a wall is found by the rest of it)
     off_walls = cv2.erode(inner.astype(np.uint8), np.ones((WALL_BAND_PX, WALL_BAND_PX), np.uint8)) > 0
     dark = (off_walls & (ratio < settings.floor_dark * level)).astype(np.uint8)
     dark = cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
     # nor is what runs into an object found by its colour (that object's shaded sides)
-    hue = filled & (off > settings.own_chroma * np.maximum(along, 1.0))
+    hue = filled & (off_floor > settings.own_chroma)
     coloured = cv2.dilate((hue | hued).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     n, labels = cv2.connectedComponents(dark, connectivity=8)
     if n < 2:
@@ -313,10 +318,6 @@ def _unlike_floor(
     keep[0] = False
     keep[bad] = False
     return hued | keep[labels]
-
-
-#: the walls' shaded faces lie within half this (px) of a light container's floor edge
-WALL_BAND_PX = 21
 
 
 def _hued(off_floor: np.ndarray, inner: np.ndarray, threshold: float) -> np.ndarray:

@@ -35,7 +35,6 @@ from typing import Any
 import numpy as np
 import yaml
 
-from mlmd.jobfiles import JobStore
 from mlmd.model import TASKS
 
 LIGHTINGS = ("bright", "dim")
@@ -247,10 +246,16 @@ class JobResult:
     stage_s: dict[str, float]
 
 
-def run_job(setup: Setup, plugins, folder: Path, job_id: str, state: Path) -> JobResult:
-    """One job through the runner, judged by the folder's ground truth."""
+def run_job(
+    setup: Setup, plugins, folder: Path, job_id: str, state: Path, keep_state: bool = True
+) -> JobResult:
+    """One job through the runner, judged by the folder's ground truth. Without
+    ``keep_state`` a successful job's stored state is removed: it is about 10 MB (key
+    frames, the scene), a run of the issue's size would hold 20 GB, and the failures are
+    what is read again."""
     from mlmd_plugins.synthetic.truth import GroundTruth, placement_error, succeeded
 
+    from mlmd.jobfiles import JobStore
     from mlmd.journal import Journal
     from mlmd.machine import State
     from mlmd.runner import JobRunner
@@ -282,6 +287,8 @@ def run_job(setup: Setup, plugins, folder: Path, job_id: str, state: Path) -> Jo
             success = succeeded(truth, final, releases)
             error = placement_error(truth, final)
             eid = None if math.isnan(error) else error
+        if success and not keep_state:
+            shutil.rmtree(store.folder(job_id), ignore_errors=True)
         return JobResult(
             truth.task,
             truth.seed,
@@ -386,12 +393,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             for (lighting, task, seed), folder in folders.items():
                 job_id = f"{method}-{lighting}-t{task}-s{seed:04d}"
-                r = run_job(setup, plugins, folder, job_id, runs / method)
+                r = run_job(setup, plugins, folder, job_id, runs / method, keep_state=args.keep_jobs)
                 results[method].append(r)
-                if r.success and not args.keep_jobs:
-                    # a job's state is about 10 MB (key frames, the scene): a run of the
-                    # issue's size would hold 20 GB; the failures are what is read again
-                    shutil.rmtree(JobStore(runs / method / "jobs").folder(job_id), ignore_errors=True)
                 if not args.quiet:
                     verdict = "success" if r.success else f"fail ({r.state}: {r.reason[:100]})"
                     print(f"{METHODS[method]:14} task {task} seed {seed} {lighting}: {verdict}", flush=True)
