@@ -3,56 +3,63 @@
 The classifier gives a probability for every video type. Each task template is a reading
 of a demo: it fills a prompt only when the demo has that task's structure (one object
 put into a container, every object of one shape gathered, two containers visited and
-home again...), and raises ``StageError`` otherwise. A template that cannot read the demo
-is evidence that the demo is not of its task, so its probability is taken out: the chosen
-task is the most probable one whose template reads the demo, and its confidence is its
-probability over what is left,
+home again...), and raises ``StageError`` otherwise. Whether a template reads a demo is
+evidence about the demo's task, as reliable as the templates are: a template reads a demo
+of its own task with probability ``READS_OWN`` and one of another task with probability
+``READS_OTHER`` (both measured by ``mlmd bench tasks``, its template-readings table). The
+confidence of a task is its posterior given the classifier and the readings tried so far,
 
-    confidence = p(chosen) / (1 - sum of p over the tasks whose templates could not read it).
+    P(task | readings) ~ p(task) * prod over tried templates t of P(t reads or not | task).
 
-Probability the classifier gave to no listed type, and tasks not tried, stay in the
-denominator: a demo is only believed more surely when a reading was actually refused.
-A task below ``CANDIDATE_FLOOR`` is not chosen on its own (nor are its demo's pause
-frames read for it); it is tried when the choice is unsure, so that its refusal counts,
-and when no likelier template reads the demo it is only proposed: the job waits for the
-operator. Below the cell's threshold the job waits as well, as it would for an unsure
-classification.
+Probability the classifier gave to no listed type (or to a task without a template) is
+one more hypothesis, under which every template reads as it would another task's demo.
+The chosen task is the most probable one whose template reads the demo: among readers the
+likelihoods are alike, so the classifier orders them. Less probable templates are tried
+only while that confidence is below the cell's threshold; below it, the job waits for the
+operator (confirm or override) rather than guessing.
+
+A reading outweighs the classifier by a lot: with every other template refusing, the only
+reader of a demo the classifier gave 2 % is chosen at 90 %; at 0.1 % it is held (31 %).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from mlmd.components import StageError
 from mlmd.model import VIDEO_TYPES, JobRequest, Prompt, TaskLabel, task_of_video_type
 
-#: a video type this improbable is not chosen as the demo's task
-CANDIDATE_FLOOR = 0.05
+#: how often a task's template reads a demo of its own task (``mlmd bench tasks``)
+READS_OWN = 0.9
+#: how often a task's template reads a demo of another task (the same table)
+READS_OTHER = 0.02
 
 
 @dataclass(frozen=True)
 class TaskChoice:
-    """The task chosen for a demo, its prompt, its confidence (see the module docstring),
-    and the tasks whose templates refused the demo, with their reasons."""
+    """The task chosen for a demo, its prompt, its confidence (its posterior, see the module
+    docstring), the classifier's own probability for it, and the tasks whose templates
+    refused the demo, with their reasons."""
 
     task: int
     video_type: str
     prompt: Prompt
     confidence: float
     refused: Mapping[int, str]
-    proposed_only: bool = False  # below the floor: for the operator to confirm
+    classifier_p: float
 
     def sure(self, threshold: float) -> bool:
         """Whether the job may go on without the operator."""
-        return not self.proposed_only and self.confidence >= threshold
+        return self.confidence >= threshold
 
 
 def candidates(
-    label: TaskLabel, job: JobRequest, known: Mapping[int, object], floor: float = CANDIDATE_FLOOR
+    label: TaskLabel, job: JobRequest, known: Mapping[int, object], floor: float = 0.0
 ) -> list[tuple[int, str, float]]:
-    """(task, video type, probability) of the registered tasks the classifier gives at
-    least ``floor``, most probable first."""
+    """(task, video type, probability) of the registered tasks the classifier gives more
+    than 0 and at least ``floor``, most probable first."""
     out = []
     for video_type, p in sorted(label.probabilities.items(), key=lambda kv: -kv[1]):
         if p < floor or p <= 0 or video_type not in VIDEO_TYPES:
@@ -63,6 +70,46 @@ def candidates(
     return out
 
 
+def least_chosen(threshold: float, own: float = READS_OWN, other: float = READS_OTHER) -> float:
+    """The least classifier probability at which a task can still be chosen surely: that
+    of a demo only its template reads, every other template refusing. A task below it is
+    not worth its template's extra reading (the runner skips detecting pause frames)."""
+    if threshold <= 0:
+        return 0.0
+    if threshold >= 1:
+        return 1.0
+    weight = own * (1 - other) / ((1 - own) * other)  # posterior odds per prior odds
+    odds = threshold / (1 - threshold)
+    return odds / (odds + weight)
+
+
+def posterior(
+    prior: Mapping[int, float],
+    readings: Mapping[int, bool],
+    own: float = READS_OWN,
+    other: float = READS_OTHER,
+) -> dict[int, float]:
+    """P(task | classifier, readings) for every task of ``prior`` (its probabilities, which
+    may sum to less than 1: the rest is a hypothesis of its own) given which templates
+    read the demo (``readings``: task -> read)."""
+
+    def log_likelihood(task: int | None) -> float:
+        total = 0.0
+        for t, read in readings.items():
+            q = own if t == task else other
+            total += math.log(q if read else 1.0 - q)
+        return total
+
+    rest = max(0.0, 1.0 - sum(prior.values()))
+    logs = {t: math.log(p) + log_likelihood(t) for t, p in prior.items() if p > 0}
+    if rest > 1e-12:
+        logs[None] = math.log(rest) + log_likelihood(None)
+    top = max(logs.values())
+    weights = {t: math.exp(v - top) for t, v in logs.items()}
+    total = sum(weights.values())
+    return {t: weights.get(t, 0.0) / total for t in prior}
+
+
 def choose_task(
     label: TaskLabel,
     job: JobRequest,
@@ -71,35 +118,32 @@ def choose_task(
     threshold: float,
 ) -> TaskChoice:
     """The most probable task whose template reads the demo (``fill(task)`` returns its
-    prompt or raises ``StageError``); below ``CANDIDATE_FLOOR`` only proposed. Less
-    probable tasks are tried only while the confidence is below ``threshold``. Raises the
-    most probable task's ``StageError`` when no template reads the demo."""
+    prompt or raises ``StageError``), with its posterior as confidence. Less probable
+    tasks are tried only while that is below ``threshold``. Raises the most probable
+    task's ``StageError`` when no template reads the demo."""
+    order = candidates(label, job, known)
+    prior = {task: p for task, _, p in order}
+    readings: dict[int, bool] = {}
     refused: dict[int, str] = {}
-    refused_mass = 0.0
-    chosen: tuple[int, str, float, Prompt] | None = None
+    chosen: tuple[int, str, Prompt] | None = None
     first_error: StageError | None = None
-    for task, video_type, p in candidates(label, job, known, floor=0.0):
-        if chosen is not None and _confidence(chosen[2], refused_mass) >= threshold:
+    for task, video_type, _ in order:
+        if chosen is not None and posterior(prior, readings)[chosen[0]] >= threshold:
             break
         try:
             prompt = fill(task)
         except StageError as exc:
+            readings[task] = False
             refused[task] = str(exc)
-            refused_mass += p
             first_error = first_error or exc
             continue
+        readings[task] = True
         if chosen is None:
-            chosen = (task, video_type, p, prompt)
-            if p < CANDIDATE_FLOOR:
-                break  # only a proposal: the operator decides, the rest needs no trying
+            chosen = (task, video_type, prompt)
     if chosen is None:
         if first_error is not None:
             raise first_error
         raise StageError(f"no task template for the classified video type {label.video_type}")
-    task, video_type, p, prompt = chosen
-    confidence = _confidence(p, refused_mass)
-    return TaskChoice(task, video_type, prompt, confidence, refused, proposed_only=p < CANDIDATE_FLOOR)
-
-
-def _confidence(p: float, refused_mass: float) -> float:
-    return min(1.0, p / max(1e-9, 1.0 - refused_mass))
+    task, video_type, prompt = chosen
+    confidence = posterior(prior, readings)[task]
+    return TaskChoice(task, video_type, prompt, confidence, refused, prior[task])

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from mlmd.choice import candidates, choose_task
+from mlmd.choice import candidates, choose_task, least_chosen
 from mlmd.components import NeedsOperator, StageError
 from mlmd.config import CellConfig
 from mlmd.jobfiles import JobStore, request_from_record
@@ -332,7 +332,8 @@ class JobRunner:
         templates = self.plugins.task_templates()
         tasks = [label.task]
         if label.decided_by == "classifier":
-            tasks += [t for t, _, _ in candidates(label, job, templates)]
+            floor = least_chosen(self.cell.jobs.min_task_confidence)
+            tasks += [t for t, _, _ in candidates(label, job, templates, floor)]
         readers = [templates.get(t) for t in tasks] + [self.components.get("predictor")]
         return any(getattr(r, "reads_pauses", True) for r in readers if r is not None)
 
@@ -365,11 +366,10 @@ class JobRunner:
                 self.store.save_stage(job.job_id, State.CLASSIFY, label)
             if not sure:
                 refused = "".join(f"; task {t} does not read it ({why})" for t, why in choice.refused.items())
-                if choice.proposed_only:
-                    given = label.probabilities.get(choice.video_type, 0.0)
-                    said = f"reads the demo, but the classifier gave it only {given:.1%}"
-                else:
-                    said = f"at {choice.confidence:.0%}, below the cell's {threshold:.0%}"
+                said = (
+                    f"reads the demo; with the classifier's {choice.classifier_p:.1%} that is "
+                    f"{choice.confidence:.0%}, below the cell's {threshold:.0%}"
+                )
                 return StepResult(
                     Outcome.UNSURE,
                     f"task {choice.task} ({choice.video_type}) {said}{refused}: confirm or override",

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from mlmd.choice import CANDIDATE_FLOOR, choose_task
+from mlmd.choice import READS_OTHER, READS_OWN, choose_task, least_chosen, posterior
 from mlmd.components import StageError
 from mlmd.model import JobRequest, Prompt, TaskLabel, task_of_video_type
 
@@ -33,35 +33,64 @@ class _Templates:
         return Prompt(task, "t", ())
 
 
-def test_a_sure_top_task_that_reads_the_demo_is_taken_without_trying_others() -> None:
+A, B = READS_OWN, READS_OTHER
+
+
+def _share(mine: float, others: list[float]) -> float:
+    return mine / (mine + sum(others))
+
+
+def test_a_probable_task_that_reads_the_demo_is_taken_without_trying_others() -> None:
     fill = _Templates({2, 4})
     choice = choose_task(_label(rearrange=0.8, follow_motion=0.15), JOB, fill, KNOWN, 0.6)
-    assert (choice.task, choice.confidence, fill.tried) == (2, pytest.approx(0.8), [2])
+    # task 2 reads: under task 2 that is A, under task 4 or the unlisted 5 % it is B
+    expected = _share(0.8 * A, [0.15 * B, 0.05 * B])
+    assert (choice.task, fill.tried) == (2, [2])
+    assert choice.confidence == pytest.approx(expected) and choice.classifier_p == pytest.approx(0.8)
 
 
-def test_a_refused_top_task_gives_its_probability_to_the_rest() -> None:
+def test_a_refused_top_task_gives_way_to_the_next_reader() -> None:
     fill = _Templates({4})
     choice = choose_task(_label(rearrange=0.55, follow_motion=0.40, same_shape=0.05), JOB, fill, KNOWN, 0.6)
     assert choice.task == 4 and choice.video_type == "follow_motion"
-    assert choice.confidence == pytest.approx(0.40 / (1 - 0.55))
+    # 2 refused, 4 read; same shape never tried
+    expected = _share(0.40 * (1 - B) * A, [0.55 * (1 - A) * B, 0.05 * (1 - B) * B])
+    assert choice.confidence == pytest.approx(expected) and choice.sure(0.6)
     assert list(choice.refused) == [2] and "cannot read" in choice.refused[2]
+    assert fill.tried == [2, 4]
 
 
-def test_untried_and_unlisted_mass_keeps_a_reading_unsure() -> None:
-    # 0.35 reads, nothing was refused above it, 0.65 elsewhere: not believed more
+def test_the_only_reader_is_taken_at_2_percent_and_held_at_a_tenth_of_one() -> None:
+    for p, sure in ((0.02, True), (0.001, False)):
+        label = _label(rearrange=0.5, same_shape=0.3, simple_manipulation=0.2 - p, follow_motion=p)
+        fill = _Templates({4})
+        choice = choose_task(label, JOB, fill, KNOWN, 0.6)
+        refusers = [q * (1 - A) * B * (1 - B) ** 2 for q in (0.5, 0.3, 0.2 - p)]
+        expected = _share(p * A * (1 - B) ** 3, refusers)
+        assert choice.task == 4 and fill.tried == [2, 5, 1, 4]
+        assert choice.confidence == pytest.approx(expected) and choice.sure(0.6) is sure
+    assert 0.89 < _share(0.02 * A * (1 - B), [0.98 * (1 - A) * B]) < 0.91  # the docstring's figures
+
+
+def test_two_readers_share_the_belief_but_an_untried_template_is_expected_to_refuse() -> None:
+    readings = {4: True, 5: True, 2: False, 1: False}
+    conf = posterior({4: 0.35, 5: 0.30, 2: 0.20, 1: 0.15}, readings)
+    # both read: their likelihoods are alike, so the classifier shares the belief
+    assert conf[4] == pytest.approx(0.35 / 0.65, rel=0.01) and conf[5] == pytest.approx(0.30 / 0.65, rel=0.01)
+    # before same shape is tried, follow motion's reading is already sure: a second
+    # reader is as unlikely as a template reading another task's demo
     fill = _Templates({4, 5})
-    choice = choose_task(_label(follow_motion=0.35, same_shape=0.30), JOB, fill, KNOWN, 0.6)
-    assert choice.task == 4 and choice.confidence == pytest.approx(0.35)
-    assert fill.tried == [4, 5]  # the next was tried (it might have been refused), then no more
-
-
-def test_an_improbable_reading_is_only_proposed_and_nouns_make_task_3() -> None:
-    fill = _Templates({1, 3})
-    low = CANDIDATE_FLOOR / 2
-    label = _label(rearrange=1 - low, simple_manipulation=low)
+    label = _label(follow_motion=0.35, same_shape=0.30, rearrange=0.20, simple_manipulation=0.15)
     choice = choose_task(label, JOB, fill, KNOWN, 0.6)
-    assert (choice.task, fill.tried) == (1, [2, 1])
-    assert choice.confidence == pytest.approx(1.0) and choice.proposed_only and not choice.sure(0.6)
+    assert (choice.task, fill.tried) == (4, [4]) and choice.confidence > 0.9
+    # a cell that asks for more certainty tries on, finds the second reader and waits
+    fill = _Templates({4, 5})
+    choice = choose_task(label, JOB, fill, KNOWN, 0.99)
+    assert fill.tried == [4, 5, 2, 1] and choice.task == 4
+    assert choice.confidence == pytest.approx(conf[4]) and not choice.sure(0.99)
+
+
+def test_nouns_make_task_3() -> None:
     nouns = JobRequest("j", Path("/tmp"), nouns=("blicket", "wug"))
     choice = choose_task(_label(simple_manipulation=0.9, rearrange=0.1), nouns, _Templates({3}), KNOWN, 0.6)
     assert choice.task == 3
@@ -72,14 +101,10 @@ def test_when_no_template_reads_the_demo_the_most_probable_tasks_reason_is_raise
         choose_task(_label(rearrange=0.6, follow_motion=0.4), JOB, _Templates(set()), KNOWN, 0.6)
 
 
-def test_improbable_tasks_are_tried_to_refuse_their_share_and_never_chosen_alone() -> None:
-    # top refused; the runner-up reads it at 5.7%; the rest (below the floor) refuse too
-    label = _label(simple_manipulation=0.894, same_shape=0.057, follow_motion=0.03, rearrange=0.019)
-    fill = _Templates({5})
-    choice = choose_task(label, JOB, fill, KNOWN, 0.6)
-    assert choice.task == 5 and choice.confidence == pytest.approx(0.057 / (1 - 0.894 - 0.03))
-    assert fill.tried == [1, 5, 4]  # sure enough once follow motion refused: rearrange not tried
-    assert choice.sure(0.6)
-    # a reading only below the floor is proposed to the operator, never taken alone
-    proposal = choose_task(label, JOB, _Templates({4}), KNOWN, 0.6)
-    assert proposal.task == 4 and proposal.proposed_only and not proposal.sure(0.6)
+def test_least_chosen_is_where_the_only_reader_reaches_the_threshold() -> None:
+    for threshold in (0.5, 0.6, 0.8):
+        p = least_chosen(threshold)
+        just = posterior({4: p, 1: 1 - p}, {4: True, 1: False})[4]
+        assert just == pytest.approx(threshold)
+        assert posterior({4: p * 0.9, 1: 1 - p * 0.9}, {4: True, 1: False})[4] < threshold
+    assert least_chosen(0.6) < 0.005 and least_chosen(0.0) == 0.0 and least_chosen(1.0) == 1.0

@@ -41,8 +41,10 @@ def test_demo_says_plainly_which_stage_is_missing(
 def test_demo_answers_a_hold_as_the_operator_and_says_so(
     with_testcell: None, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # 30 %, the template reads it: 95 % together, short of a cell that asks for 99 %
     monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.3")
-    cell = load_cell_config(write_test_config(tmp_path / "cell.yaml", confirm_before_execute=True))
+    path = write_test_config(tmp_path / "cell.yaml", confirm_before_execute=True, min_task_confidence=0.99)
+    cell = load_cell_config(path)
     assert run_demo(cell, tmp_path / "a", task=2, play_operator=False) == 1
     assert "result: CONFIRM_TASK, held for the operator" in capsys.readouterr().out
     assert run_demo(cell, tmp_path / "b", task=2) == 0

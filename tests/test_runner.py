@@ -71,11 +71,13 @@ def test_observer_hooks_see_every_state(with_testcell: None, tmp_path: Path) -> 
 def test_an_unsure_label_waits_for_the_operator(
     with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # 40 %, and the template reads the demo: 97 % together, short of the cell's 99 %
     monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.4")
-    runner = make_runner(tmp_path, min_task_confidence=0.6)
+    runner = make_runner(tmp_path, min_task_confidence=0.99)
     job = new_job(runner, task=4)
     assert runner.run_to_rest(job) == State.CONFIRM_TASK
-    assert "40%" in runner.journal.transitions(job)[-1].detail
+    detail = runner.journal.transitions(job)[-1].detail
+    assert "40.0%" in detail and "97%" in detail and "99%" in detail
     with pytest.raises(TransitionError):
         runner.operator(job, "override", task=99)
     assert runner.operator(job, "override", task=5) == State.DETECT
@@ -88,7 +90,7 @@ def test_confirm_keeps_the_label_and_reject_aborts(
     with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.4")
-    runner = make_runner(tmp_path)
+    runner = make_runner(tmp_path, min_task_confidence=0.99)
     a, b = new_job(runner, "a", task=4), new_job(runner, "b", task=4)
     runner.run_to_rest(a), runner.run_to_rest(b)
     assert runner.operator(a, "confirm") == State.DETECT
@@ -214,7 +216,7 @@ def test_a_task_whose_template_cannot_read_the_demo_gives_way_to_the_next(
     monkeypatch.setenv("MLMD_TEST_REFUSE", "4")
     runner = make_runner(tmp_path, min_task_confidence=0.6)
     job = new_job(runner, task=4)
-    assert runner.run_to_rest(job) == State.DONE  # 0.45 / (1 - 0.55) = 100% once 4 is refused
+    assert runner.run_to_rest(job) == State.DONE  # 5 reads and 4 refused: over 99%
     label = runner.store.load_stage(job, State.CLASSIFY)
     assert (label.task, label.decided_by) == (5, "demo")
     assert runner.store.load_stage(job, State.PROMPT).task == 5
@@ -228,14 +230,14 @@ def test_a_task_whose_template_cannot_read_the_demo_gives_way_to_the_next(
 def test_a_reading_the_classifier_all_but_ruled_out_waits_for_the_operator(
     with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.98")  # task 4; task 5 gets the other 2%
+    monkeypatch.setenv("MLMD_TEST_CONFIDENCE", "0.999")  # task 4; task 5 gets the other 0.1%
     monkeypatch.setenv("MLMD_TEST_RUNNER_UP", "5")
     monkeypatch.setenv("MLMD_TEST_REFUSE", "4")
     runner = make_runner(tmp_path, min_task_confidence=0.6)
     job = new_job(runner, task=4)
     assert runner.run_to_rest(job) == State.CONFIRM_TASK
     detail = runner.journal.transitions(job)[-1].detail
-    assert "task 5" in detail and "only 2.0%" in detail and "task 4 does not read it" in detail
+    assert "task 5" in detail and "classifier's 0.1% that is 31%" in detail and "task 4 does not read it" in detail
     assert runner.store.load_stage(job, State.CLASSIFY).task == 5  # what a confirm confirms
     assert runner.operator(job, "confirm") == State.DETECT
     assert runner.run_to_rest(job) == State.DONE

@@ -244,6 +244,9 @@ class JobResult:
     goal_reached: bool | None
     eid_m: float | None
     stage_s: dict[str, float]
+    # task -> whether its template reads this job's demo (every template tried, once the
+    # demo was read); the reliability the task choice weighs a reading by
+    readings: dict[int, bool] = field(default_factory=dict)
 
 
 def run_job(
@@ -271,6 +274,7 @@ def run_job(
         journal.create_job(job_id, "bench", {**request, "name": job_id})
         runner = JobRunner(setup.cell, plugins, journal, store, setup.components)
         final_state = runner.run_to_rest(job_id)
+        readings = template_readings(plugins, store, job_id, runner.request(job_id))
         record = journal.get(job_id)
         stage_s: dict[str, float] = {}
         goal = None
@@ -300,9 +304,32 @@ def run_job(
             goal,
             eid,
             stage_s,
+            readings,
         )
     finally:
         journal.close()
+
+
+def template_readings(plugins, store, job_id: str, job) -> dict[int, bool]:
+    """Whether each registered task template reads the job's demo as observed (empty when
+    the job stopped before its demo and scene were read)."""
+    from mlmd.components import StageError
+    from mlmd.machine import State
+    from mlmd.runner import OBSERVED
+
+    try:
+        observed = store.load_stage(job_id, OBSERVED)
+        scene = store.load_stage(job_id, State.DETECT)
+    except KeyError:
+        return {}
+    readings = {}
+    for task, template in sorted(plugins.task_templates().items()):
+        try:
+            template.fill(observed, scene, job)
+            readings[task] = True
+        except StageError:
+            readings[task] = False
+    return readings
 
 
 def match_detections(truth, scene) -> dict[int, int]:
@@ -479,5 +506,13 @@ def summarise(results: Mapping[str, list[JobResult]], tasks: Sequence[int], ligh
                     },
                     "before_execution_ms": _median_ms(before),
                     "failures": failures,
+                    "template_reads": _read_rates(mine),
                 }
     return out
+
+
+def _read_rates(results: Sequence[JobResult]) -> dict[str, float]:
+    """Per task template, the share of these jobs' demos it reads (of those read at all)."""
+    read = [r.readings for r in results if r.readings]
+    templates = sorted({t for rs in read for t in rs})
+    return {str(t): round(sum(rs.get(t, False) for rs in read) / len(read), 4) for t in templates}

@@ -84,6 +84,7 @@ def write_markdown(summary: Mapping, meta: Mapping, path: Path, chart: Path | No
                 times = [("-" if c["stage_ms"].get(s) is None else f"{c['stage_ms'][s]:.0f}") for s in stages]
                 total = "-" if c["before_execution_ms"] is None else f"{c['before_execution_ms']:.0f}"
                 lines.append(f"| {METHOD_NAMES[m]} | {lt} | {task} | " + " | ".join(times) + f" | {total} |")
+    lines += _readings_table(summary, methods, lightings, tasks)
     lines += ["", "## Why jobs failed", ""]
     for m in methods:
         for lt in lightings:
@@ -105,6 +106,29 @@ def write_markdown(summary: Mapping, meta: Mapping, path: Path, chart: Path | No
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _readings_table(summary: Mapping, methods: list, lightings: list, tasks: list) -> list[str]:
+    """Which templates read which tasks' demos: the reliability the task choice assumes."""
+    cells = [c for m in summary.values() for lt in m.values() for c in lt.values()]
+    templates = sorted({int(t) for c in cells for t in c.get("template_reads", {})})
+    if not templates:
+        return []
+    lines = [
+        "",
+        "## Share of demos each task template reads (every template tried on each read demo)",
+        "",
+        "| method | lighting | demo of task | " + " | ".join(f"template {t}" for t in templates) + " |",
+        "|" + "---|" * (len(templates) + 3),
+    ]
+    for m in methods:
+        for lt in lightings:
+            for task in tasks:
+                reads = (_cells(summary, m, lt, task) or {}).get("template_reads", {})
+                if reads:
+                    row = [_pct(reads.get(str(t))) for t in templates]
+                    lines.append(f"| {METHOD_NAMES[m]} | {lt} | {task} | " + " | ".join(row) + " |")
+    return lines
 
 
 def write_chart(summary: Mapping, path: Path) -> Path:

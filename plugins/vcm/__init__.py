@@ -49,7 +49,15 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup-epochs", type=int, default=3)
     parser.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement")
     parser.add_argument("--frames", type=int, default=8)
-    parser.add_argument("--size", type=int, default=112, help="letterboxed frame side (multiple of 16)")
+    parser.add_argument(
+        "--size", type=int, default=112, help="letterboxed frame side (a multiple of --patch)"
+    )
+    parser.add_argument(
+        "--patch",
+        type=int,
+        default=16,
+        help="token side in pixels, a power of two for a conv stem (224 at 32: 112's tokens, more detail)",
+    )
     parser.add_argument("--dim", type=int, default=128)
     parser.add_argument("--depth", type=int, default=4)
     parser.add_argument("--heads", type=int, default=4)
@@ -100,6 +108,7 @@ def settings_from_args(args: argparse.Namespace):
     model = VcmConfig(
         frames=args.frames,
         image_size=args.size,
+        patch=args.patch,
         dim=args.dim,
         depth=args.depth,
         heads=args.heads,
