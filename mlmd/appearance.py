@@ -21,6 +21,9 @@ PATCH = 16
 WEIGHTS = (0.4, 0.4, 0.2)
 #: a mean-colour distance (Lab units) that halves the colour cue
 COLOUR_SCALE = 20.0
+#: objects of one class scoring closer than this may be twins seen in other light
+#: (identical white containers score up to 0.05 apart between a dim demo and the scene)
+LOOK_ALIKE = 0.08
 
 
 def _histogram(crop: np.ndarray) -> np.ndarray:

@@ -6,9 +6,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from mlmd_plugins.predictors.grounding import ground_object, ground_segment
+from mlmd_plugins.predictors.grounding import AMBIGUITY_MARGIN, ground_object, ground_segment
 
-from mlmd.appearance import similarity
+from mlmd.appearance import LOOK_ALIKE, similarity
 from mlmd.components import StageError
 from mlmd.model import PromptSegment, SegmentKind
 from tests.test_predict_tasks import crop_of, make_case
@@ -82,3 +82,14 @@ def test_an_image_without_a_detection_is_refused() -> None:
     seg = PromptSegment(SegmentKind.OBJECT_IMAGE, image=np.zeros((4, 4, 3), np.uint8))
     with pytest.raises(StageError, match="not an object image with a detection"):
         ground_segment(seg, case.scene, "base object")
+
+
+def test_the_prompt_index_holds_among_look_alikes_the_light_scored_apart() -> None:
+    # two reds, one in the scene's shade a little darker: the crop scores them a few
+    # hundredths apart, within what light does to twins, so the prompt's index stands
+    scene, a, b = _two_squares(((0.8, 0.1, 0.1), (0.6, 0.075, 0.075)))
+    probe = replace(scene.objects[a], crop=crop_of((0.8, 0.1, 0.1), 9))
+    scores = [similarity(probe.crop, scene.objects[i].crop) for i in (a, b)]
+    assert AMBIGUITY_MARGIN < scores[0] - scores[1] < LOOK_ALIKE
+    seg = PromptSegment(SegmentKind.OBJECT_IMAGE, object=probe, object_index=b)
+    assert ground_segment(seg, scene, "dragged object") == b

@@ -237,7 +237,8 @@ def test_a_reading_the_classifier_all_but_ruled_out_waits_for_the_operator(
     job = new_job(runner, task=4)
     assert runner.run_to_rest(job) == State.CONFIRM_TASK
     detail = runner.journal.transitions(job)[-1].detail
-    assert "task 5" in detail and "classifier's 0.1% that is 31%" in detail and "task 4 does not read it" in detail
+    assert "task 5" in detail and "classifier's 0.1% that is 31%" in detail
+    assert "task 4 does not read it" in detail
     assert runner.store.load_stage(job, State.CLASSIFY).task == 5  # what a confirm confirms
     assert runner.operator(job, "confirm") == State.DETECT
     assert runner.run_to_rest(job) == State.DONE

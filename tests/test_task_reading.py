@@ -4,8 +4,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mlmd_plugins.tasks.reading import container_holding, ground, moved_between
+from mlmd_plugins.tasks.reading import (
+    AMBIGUITY_MARGIN,
+    container_holding,
+    ground,
+    moved_between,
+)
 
+from mlmd.appearance import LOOK_ALIKE, similarity
 from mlmd.components import NeedsOperator, StageError
 from mlmd.model import Category, DetectedObject, DetectedScene, KeyFrame, KeyFrameKind, Pose, SceneCapture
 
@@ -53,6 +59,23 @@ def test_grounding_by_appearance_then_by_place_then_asks() -> None:
         ground(_obj("white_container", 0.40, 0.0), twins, "base object")
     with pytest.raises(StageError, match="is not in the scene"):
         ground(_obj("hexagon", 0.4, 0.0), twins, "dragged object")
+
+
+def test_a_look_alike_where_the_demo_showed_it_beats_a_slightly_better_look() -> None:
+    # dim demo, bright scene: three white containers score a few hundredths apart, the
+    # best-looking one elsewhere; the one at the demo's place is the one meant
+    shaded = _obj("white_container", 0.375, 0.143, shade=150)
+    scene = _scene(
+        _obj("white_container", 0.517, -0.072, shade=175),
+        _obj("white_container", 0.375, 0.142, shade=185),
+        _obj("white_container", 0.307, -0.003, shade=160),
+    )
+    scores = [similarity(shaded.crop, o.crop) for o in scene.objects]
+    assert scores[2] - scores[1] > AMBIGUITY_MARGIN and max(scores) - scores[1] < LOOK_ALIKE
+    assert ground(shaded, scene, "first container") == 1
+    # a clearly other look is another object, wherever it stands (a moved scene)
+    other = _scene(_obj("round", 0.3, 0.0, shade=40), _obj("round", 0.5, 0.0, shade=220))
+    assert ground(_obj("round", 0.5, 0.0, shade=40), other, "dragged object") == 0
 
 
 def _key(kind: KeyFrameKind, *objects: DetectedObject) -> KeyFrame:

@@ -3,16 +3,17 @@
 An object image of the prompt carries the detection it was cropped from and that
 detection's index in the scene; neither is trusted blindly. The scene object it means is
 the one of the same class whose crop looks most like the image's crop. The prompt's index
-is kept when it is among the best-looking candidates (identical objects are then told
-apart by it); otherwise the appearance decides, and when nothing settles it the grounding
-fails with the reason.
+is kept when it is among the candidates that may be look-alikes of the best one
+(``appearance.LOOK_ALIKE``: identical objects are told apart by it, whatever the light
+made of their scores); otherwise the appearance decides, and when nothing settles it the
+grounding fails with the reason.
 """
 
 from __future__ import annotations
 
 from collections.abc import Collection, Sequence
 
-from mlmd.appearance import similarity
+from mlmd.appearance import LOOK_ALIKE, similarity
 from mlmd.components import StageError
 from mlmd.model import Category, DetectedObject, DetectedScene, PromptSegment, SegmentKind
 
@@ -51,14 +52,14 @@ def ground_object(
 ) -> int:
     """The index of the scene object that ``obj`` shows: same class, best appearance.
 
-    ``hint`` (the prompt's index) is taken when it is among the best-looking candidates;
+    ``hint`` (the prompt's index) is taken when it may be a look-alike of the best one;
     StageError when no candidate is left or two look alike and no hint settles it.
     """
     ranked = candidates(obj, scene, role, exclude)
     best = ranked[0][0]
-    tied = [i for score, i in ranked if score >= best - AMBIGUITY_MARGIN]
-    if hint is not None and hint in tied:
+    if hint is not None and hint in [i for score, i in ranked if score > best - LOOK_ALIKE]:
         return hint
+    tied = [i for score, i in ranked if score >= best - AMBIGUITY_MARGIN]
     if len(tied) == 1:
         return tied[0]
     scores = ", ".join(f"object {i} ({score:.2f})" for score, i in ranked if i in tied)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mlmd.appearance import similarity
+from mlmd.appearance import LOOK_ALIKE, similarity
 from mlmd.components import NeedsOperator, StageError
 from mlmd.goals import point_in_polygon, target_region
 from mlmd.model import Category, DetectedObject, DetectedScene, KeyFrame
@@ -22,6 +22,8 @@ MOVE_THRESHOLD = 0.015
 AMBIGUITY_MARGIN = 0.02
 #: ...and when one of them is nearer to where the demo showed it by this much (m), it is the one.
 POSITION_MARGIN = 0.03
+#: a scene object this close to where the demo showed an object of its class has not moved (m)
+STILL_M = 0.02
 
 
 def xy(obj: DetectedObject) -> np.ndarray:
@@ -86,8 +88,10 @@ def container_holding(obj: DetectedObject, objects: Sequence[DetectedObject]) ->
 
 
 def ground(obj: DetectedObject, scene: DetectedScene, role: str, exclude: Sequence[int] = ()) -> int:
-    """The index of the scene object that ``obj`` (seen in the demo) is: same class, then
-    the closest appearance. Raises when there is none, or when two are equally likely."""
+    """The index of the scene object that ``obj`` (seen in the demo) is: same class; then a
+    look-alike still where the demo showed it; then the closest appearance; then, between
+    identical-looking ones, the clearly nearest. Raises when there is none, or when two are
+    equally likely."""
     candidates = [
         i for i, o in enumerate(scene.objects) if o.class_name == obj.class_name and i not in exclude
     ]
@@ -99,18 +103,35 @@ def ground(obj: DetectedObject, scene: DetectedScene, role: str, exclude: Sequen
     if len(candidates) == 1:
         return candidates[0]
     scores = sorted(((similarity(obj.crop, scene.objects[i].crop), i) for i in candidates), reverse=True)
+    # the same camera sees demo and scene: a look-alike still where the demo showed the
+    # object is that object, whatever the light made of the scores
+    still = _clearly_nearest(obj, scene, [i for s, i in scores if scores[0][0] - s < LOOK_ALIKE])
+    if still is not None and still[0] <= STILL_M:
+        return still[1]
     if scores[0][0] - scores[1][0] >= AMBIGUITY_MARGIN:
         return scores[0][1]
-    # Identical-looking objects: the one where the demo showed it, if one is clearly nearest
-    # (the same camera sees demo and scene, so an unmoved scene settles it).
+    # identical-looking objects: the one nearest where the demo showed it, if clearly so
     alike = [i for s, i in scores if scores[0][0] - s < AMBIGUITY_MARGIN]
-    by_distance = sorted((float(np.linalg.norm(xy(scene.objects[i]) - xy(obj))), i) for i in alike)
-    if by_distance[1][0] - by_distance[0][0] >= POSITION_MARGIN:
-        return by_distance[0][1]
+    nearest = _clearly_nearest(obj, scene, alike)
+    if nearest is not None:
+        return nearest[1]
     raise NeedsOperator(
         f"the {role} ({obj.class_name}) matches {len(alike)} objects of the scene equally well, "
         "in look and in place; which one is meant?"
     )
+
+
+def _clearly_nearest(
+    obj: DetectedObject, scene: DetectedScene, indices: Sequence[int]
+) -> tuple[float, int] | None:
+    """(distance, index) of the scene object among ``indices`` nearest to ``obj``, when the
+    next one is ``POSITION_MARGIN`` farther (or there is none)."""
+    by_distance = sorted((float(np.linalg.norm(xy(scene.objects[i]) - xy(obj))), i) for i in indices)
+    if not by_distance:
+        return None
+    if len(by_distance) > 1 and by_distance[1][0] - by_distance[0][0] < POSITION_MARGIN:
+        return None
+    return by_distance[0]
 
 
 def one_moved(observed_from: KeyFrame, observed_to: KeyFrame, task_name: str) -> Moved:
