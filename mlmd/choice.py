@@ -18,6 +18,9 @@ likelihoods are alike, so the classifier orders them. Less probable templates ar
 only while that confidence is below the cell's threshold; below it, the job waits for the
 operator (confirm or override) rather than guessing.
 
+A template that reads pause frames gets them detected when it is first tried (the runner
+detects them at DETECT only for the labelled task's template), so trying it is fair.
+
 A reading outweighs the classifier by a lot: with every other template refusing, the only
 reader of a demo the classifier gave 2 % is chosen at 90 %; at 0.1 % it is held (31 %).
 """
@@ -56,31 +59,18 @@ class TaskChoice:
 
 
 def candidates(
-    label: TaskLabel, job: JobRequest, known: Mapping[int, object], floor: float = 0.0
+    label: TaskLabel, job: JobRequest, known: Mapping[int, object]
 ) -> list[tuple[int, str, float]]:
     """(task, video type, probability) of the registered tasks the classifier gives more
-    than 0 and at least ``floor``, most probable first."""
+    than 0, most probable first."""
     out = []
     for video_type, p in sorted(label.probabilities.items(), key=lambda kv: -kv[1]):
-        if p < floor or p <= 0 or video_type not in VIDEO_TYPES:
+        if p <= 0 or video_type not in VIDEO_TYPES:
             continue  # a type no task is demonstrated with (a classifier's own) is no candidate
         task = task_of_video_type(video_type, job)
         if task in known:
             out.append((task, video_type, float(p)))
     return out
-
-
-def least_chosen(threshold: float, own: float = READS_OWN, other: float = READS_OTHER) -> float:
-    """The least classifier probability at which a task can still be chosen surely: that
-    of a demo only its template reads, every other template refusing. A task below it is
-    not worth its template's extra reading (the runner skips detecting pause frames)."""
-    if threshold <= 0:
-        return 0.0
-    if threshold >= 1:
-        return 1.0
-    weight = own * (1 - other) / ((1 - own) * other)  # posterior odds per prior odds
-    odds = threshold / (1 - threshold)
-    return odds / (odds + weight)
 
 
 def posterior(

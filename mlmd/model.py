@@ -289,10 +289,16 @@ class KeyFrame:
 
 @dataclass(frozen=True)
 class ObservedDemo:
-    """The demo as the prompt needs it: its key frames, first START, last END."""
+    """The demo as the prompt needs it: its key frames, first START, last END.
+
+    ``unread`` holds PAUSE frames found but not yet put through the detector (their
+    ``objects`` empty): detecting them costs a job tens of milliseconds, so it waits until
+    a task template or predictor that reads pauses is tried (``mlmd.runner.read_pauses``).
+    """
 
     demo: Demo
     key_frames: tuple[KeyFrame, ...]
+    unread: tuple[KeyFrame, ...] = ()
 
     @property
     def start(self) -> KeyFrame:

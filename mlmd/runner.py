@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from mlmd.choice import candidates, choose_task, least_chosen
+from mlmd.choice import choose_task
 from mlmd.components import NeedsOperator, StageError
 from mlmd.config import CellConfig
 from mlmd.jobfiles import JobStore, request_from_record
@@ -33,6 +33,7 @@ from mlmd.journal import Journal, StaleTransition
 from mlmd.machine import HOLDING, TERMINAL, Outcome, State, TransitionError, operator_outcome
 from mlmd.model import (
     Demo,
+    DetectedScene,
     JobRequest,
     KeyFrame,
     KeyFrameKind,
@@ -68,8 +69,9 @@ def observe_demo(
     demo: Demo, detector: Any, capture: SceneCapture, pauses: bool = True, pool: Executor | None = None
 ) -> ObservedDemo:
     """Find the demo's key frames and detect objects in each, through the cell camera;
-    with ``pauses`` False only START and END are kept (nothing downstream reads the rest).
-    With a ``pool`` the key frames are detected in it, concurrently.
+    with ``pauses`` False only START and END are detected and the PAUSE frames are kept
+    unread, for :func:`read_pauses` should a reader of them be tried. With a ``pool`` the
+    key frames are detected in it, concurrently.
 
     Demo frames carry no depth: they are handed to the detector with an all-zero depth
     image, so their objects are located on the table plane.
@@ -82,13 +84,32 @@ def observe_demo(
             f"{demo.video}: the demo is {demo.width}x{demo.height} but the cell camera is "
             f"{k.width}x{k.height}; demos must be recorded by the cell camera"
         )
+    found = [KeyFrame(m.index, m.time_s, m.kind, m.rgb, ()) for m in find_key_frames(demo.video)]
+    unread = tuple(f for f in found if not pauses and f.kind == KeyFrameKind.PAUSE)
+    wanted = [f for f in found if pauses or f.kind != KeyFrameKind.PAUSE]
+    return ObservedDemo(demo, _detected(wanted, detector, capture, pool), unread)
+
+
+def read_pauses(
+    observed: ObservedDemo, detector: Any, capture: SceneCapture, pool: Executor | None = None
+) -> ObservedDemo:
+    """``observed`` with its unread PAUSE frames detected, in time order among the rest."""
+    if not observed.unread:
+        return observed
+    frames = (*observed.key_frames, *_detected(observed.unread, detector, capture, pool))
+    return ObservedDemo(observed.demo, tuple(sorted(frames, key=lambda f: f.index)))
+
+
+def _detected(
+    frames: Sequence[KeyFrame], detector: Any, capture: SceneCapture, pool: Executor | None
+) -> tuple[KeyFrame, ...]:
+    """Key frames with the objects the detector finds in each, seen through the cell camera
+    with no depth (so located on the table plane)."""
+    k = capture.intrinsics
     no_depth = np.zeros((k.height, k.width), np.uint16)
-    moments = [m for m in find_key_frames(demo.video) if pauses or m.kind != KeyFrameKind.PAUSE]
-    views = [SceneCapture(m.rgb, no_depth, k, capture.camera_pose, capture.captured_at) for m in moments]
+    views = [SceneCapture(f.image, no_depth, k, capture.camera_pose, capture.captured_at) for f in frames]
     scenes = pool.map(detector.detect, views) if pool is not None else map(detector.detect, views)
-    pairs = zip(moments, scenes, strict=True)
-    frames = tuple(KeyFrame(m.index, m.time_s, m.kind, m.rgb, sc.objects) for m, sc in pairs)
-    return ObservedDemo(demo, frames)
+    return tuple(replace(f, objects=sc.objects) for f, sc in zip(frames, scenes, strict=True))
 
 
 def detection_pool(detector: Any) -> ThreadPoolExecutor | None:
@@ -326,16 +347,26 @@ class JobRunner:
         return StepResult(Outcome.OK, f"{len(scene.objects)} objects: {names}; {frames} key frames", data)
 
     def _pauses_read(self, job: JobRequest) -> bool:
-        """Whether a template that may read this demo, or the predictor, reads its PAUSE
-        frames (unless all say they do not, they are detected)."""
+        """Whether the labelled task's template or the predictor reads the demo's PAUSE
+        frames (unless both say they do not, they are detected with START and END; for
+        another template they are detected when it is tried)."""
         label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)
-        templates = self.plugins.task_templates()
-        tasks = [label.task]
-        if label.decided_by == "classifier":
-            floor = least_chosen(self.cell.jobs.min_task_confidence)
-            tasks += [t for t, _, _ in candidates(label, job, templates, floor)]
-        readers = [templates.get(t) for t in tasks] + [self.components.get("predictor")]
+        readers = [self.plugins.task_templates().get(label.task), self.components.get("predictor")]
         return any(getattr(r, "reads_pauses", True) for r in readers if r is not None)
+
+    def _with_pauses(self, job: JobRequest, observed: ObservedDemo, scene: DetectedScene) -> ObservedDemo:
+        """``observed`` with its PAUSE frames detected (and so stored), for a reader of them."""
+        if not observed.unread:
+            return observed
+        detector = self.component("detector")
+        pool = detection_pool(detector)
+        try:
+            observed = read_pauses(observed, detector, scene.capture, pool)
+        finally:
+            if pool is not None:
+                pool.shutdown()
+        self.store.save_stage(job.job_id, OBSERVED, observed)
+        return observed
 
     def _prompt(self, job: JobRequest) -> StepResult:
         label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)
@@ -346,6 +377,9 @@ class JobRunner:
         scene = self.store.load_stage(job.job_id, State.DETECT)
 
         def fill(task: int) -> Prompt:
+            nonlocal observed
+            if getattr(templates[task], "reads_pauses", True):
+                observed = self._with_pauses(job, observed, scene)
             prompt = templates[task].fill(observed, scene, job)
             problems = check_prompt(prompt)
             if problems:
@@ -387,7 +421,10 @@ class JobRunner:
         prompt = self.store.load_stage(job.job_id, State.PROMPT)
         scene = self.store.load_stage(job.job_id, State.DETECT)
         observed = self.store.load_stage(job.job_id, OBSERVED)
-        actions = self.component("predictor").predict(prompt, scene, observed)
+        predictor = self.component("predictor")
+        if getattr(predictor, "reads_pauses", True):
+            observed = self._with_pauses(job, observed, scene)
+        actions = predictor.predict(prompt, scene, observed)
         plan = self.component("planner").plan(actions, scene)
         violations = check_plan(plan, self.cell)
         if violations:

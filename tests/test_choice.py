@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from mlmd.choice import READS_OTHER, READS_OWN, choose_task, least_chosen, posterior
+from mlmd.choice import READS_OTHER, READS_OWN, choose_task, posterior
 from mlmd.components import StageError
 from mlmd.model import JobRequest, Prompt, TaskLabel, task_of_video_type
 
@@ -99,12 +99,3 @@ def test_nouns_make_task_3() -> None:
 def test_when_no_template_reads_the_demo_the_most_probable_tasks_reason_is_raised() -> None:
     with pytest.raises(StageError, match="task 2 cannot read"):
         choose_task(_label(rearrange=0.6, follow_motion=0.4), JOB, _Templates(set()), KNOWN, 0.6)
-
-
-def test_least_chosen_is_where_the_only_reader_reaches_the_threshold() -> None:
-    for threshold in (0.5, 0.6, 0.8):
-        p = least_chosen(threshold)
-        just = posterior({4: p, 1: 1 - p}, {4: True, 1: False})[4]
-        assert just == pytest.approx(threshold)
-        assert posterior({4: p * 0.9, 1: 1 - p * 0.9}, {4: True, 1: False})[4] < threshold
-    assert least_chosen(0.6) < 0.005 and least_chosen(0.0) == 0.0 and least_chosen(1.0) == 1.0

@@ -78,7 +78,7 @@ class _CountingDetector:
 @pytest.mark.parametrize("pauses", [True, False])
 def test_pause_frames_are_detected_only_when_something_reads_them(tmp_path: Path, pauses: bool) -> None:
     from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
-    from mlmd.runner import observe_demo
+    from mlmd.runner import observe_demo, read_pauses
 
     script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
     video = _video(tmp_path / "demo.avi", 20.0, script)
@@ -92,10 +92,17 @@ def test_pause_frames_are_detected_only_when_something_reads_them(tmp_path: Path
         Demo(video, decoded.fps, decoded.frame_count, 160, 160), detector, capture, pauses
     )
     kinds = [f.kind for f in observed.key_frames]
+    all_kinds = [KeyFrameKind.START, KeyFrameKind.PAUSE, KeyFrameKind.END]
     if pauses:
-        assert kinds == [KeyFrameKind.START, KeyFrameKind.PAUSE, KeyFrameKind.END] and detector.calls == 3
-    else:
-        assert kinds == [KeyFrameKind.START, KeyFrameKind.END] and detector.calls == 2
+        assert kinds == all_kinds and detector.calls == 3 and not observed.unread
+        return
+    assert kinds == [KeyFrameKind.START, KeyFrameKind.END] and detector.calls == 2
+    # the pause is kept, undetected, until a reader of pauses is tried
+    assert [f.kind for f in observed.unread] == [KeyFrameKind.PAUSE] and observed.unread[0].objects == ()
+    read = read_pauses(observed, detector, capture)
+    assert [f.kind for f in read.key_frames] == all_kinds and detector.calls == 3 and not read.unread
+    assert [f.index for f in read.key_frames] == sorted(f.index for f in read.key_frames)
+    assert read_pauses(read, detector, capture) is read and detector.calls == 3  # nothing left to read
 
 
 def test_only_the_tasks_that_read_pauses_say_so() -> None:

@@ -274,7 +274,9 @@ def run_job(
         journal.create_job(job_id, "bench", {**request, "name": job_id})
         runner = JobRunner(setup.cell, plugins, journal, store, setup.components)
         final_state = runner.run_to_rest(job_id)
-        readings = template_readings(plugins, store, job_id, runner.request(job_id))
+        readings = template_readings(
+            plugins, store, job_id, runner.request(job_id), setup.components["detector"]
+        )
         record = journal.get(job_id)
         stage_s: dict[str, float] = {}
         goal = None
@@ -310,18 +312,19 @@ def run_job(
         journal.close()
 
 
-def template_readings(plugins, store, job_id: str, job) -> dict[int, bool]:
-    """Whether each registered task template reads the job's demo as observed (empty when
-    the job stopped before its demo and scene were read)."""
+def template_readings(plugins, store, job_id: str, job, detector) -> dict[int, bool]:
+    """Whether each registered task template reads the job's demo as observed, its pause
+    frames detected (empty when the job stopped before its demo and scene were read)."""
     from mlmd.components import StageError
     from mlmd.machine import State
-    from mlmd.runner import OBSERVED
+    from mlmd.runner import OBSERVED, read_pauses
 
     try:
         observed = store.load_stage(job_id, OBSERVED)
         scene = store.load_stage(job_id, State.DETECT)
     except KeyError:
         return {}
+    observed = read_pauses(observed, detector, scene.capture)
     readings = {}
     for task, template in sorted(plugins.task_templates().items()):
         try:
