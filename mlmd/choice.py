@@ -15,8 +15,8 @@ Probability the classifier gave to no listed type (or to a task without a templa
 one more hypothesis, under which every template reads as it would another task's demo.
 The chosen task is the most probable one whose template reads the demo: among readers the
 likelihoods are alike, so the classifier orders them. Less probable templates are tried
-only while that confidence is below the cell's threshold; below it, the job waits for the
-operator (confirm or override) rather than guessing.
+until no reading of theirs could take the chosen task below the cell's threshold; below
+it, the job waits for the operator (confirm or override) rather than guessing.
 
 A template that reads pause frames gets them detected when it is first tried (the runner
 detects them at DETECT only for the labelled task's template), so trying it is fair.
@@ -109,16 +109,16 @@ def choose_task(
 ) -> TaskChoice:
     """The most probable task whose template reads the demo (``fill(task)`` returns its
     prompt or raises ``StageError``), with its posterior as confidence. Less probable
-    tasks are tried only while that is below ``threshold``. Raises the most probable
-    task's ``StageError`` when no template reads the demo."""
+    tasks are tried while their readings could take that below ``threshold``. Raises the
+    most probable task's ``StageError`` when no template reads the demo."""
     order = candidates(label, job, known)
     prior = {task: p for task, _, p in order}
     readings: dict[int, bool] = {}
     refused: dict[int, str] = {}
     chosen: tuple[int, str, Prompt] | None = None
     first_error: StageError | None = None
-    for task, video_type, _ in order:
-        if chosen is not None and posterior(prior, readings)[chosen[0]] >= threshold:
+    for k, (task, video_type, _) in enumerate(order):
+        if chosen is not None and _sure_whatever_is_left(prior, readings, order[k:], chosen[0], threshold):
             break
         try:
             prompt = fill(task)
@@ -137,3 +137,18 @@ def choose_task(
     task, video_type, prompt = chosen
     confidence = posterior(prior, readings)[task]
     return TaskChoice(task, video_type, prompt, confidence, refused, prior[task])
+
+
+def _sure_whatever_is_left(
+    prior: Mapping[int, float],
+    readings: Mapping[int, bool],
+    untried: list[tuple[int, str, float]],
+    chosen: int,
+    threshold: float,
+) -> bool:
+    """Whether ``chosen`` stays at ``threshold`` even if every untried template read the
+    demo too: only then is trying them not worth it. (Expecting them to refuse, as the
+    reliabilities alone would, took a task-5 demo that task 1's template also read as
+    task 1, at 55 % against 44 %.)"""
+    worst = {**readings, **{task: True for task, _, _ in untried}}
+    return posterior(prior, worst)[chosen] >= threshold

@@ -72,22 +72,27 @@ def test_the_only_reader_is_taken_at_2_percent_and_held_at_a_tenth_of_one() -> N
     assert 0.89 < _share(0.02 * A * (1 - B), [0.98 * (1 - A) * B]) < 0.91  # the docstring's figures
 
 
-def test_two_readers_share_the_belief_but_an_untried_template_is_expected_to_refuse() -> None:
-    readings = {4: True, 5: True, 2: False, 1: False}
-    conf = posterior({4: 0.35, 5: 0.30, 2: 0.20, 1: 0.15}, readings)
-    # both read: their likelihoods are alike, so the classifier shares the belief
-    assert conf[4] == pytest.approx(0.35 / 0.65, rel=0.01) and conf[5] == pytest.approx(0.30 / 0.65, rel=0.01)
-    # before same shape is tried, follow motion's reading is already sure: a second
-    # reader is as unlikely as a template reading another task's demo
+def test_two_readers_share_the_belief_and_the_job_waits() -> None:
+    # 0.35 reads, but 0.30 more could read it too: tried, and it does; the rest refuse
     fill = _Templates({4, 5})
     label = _label(follow_motion=0.35, same_shape=0.30, rearrange=0.20, simple_manipulation=0.15)
     choice = choose_task(label, JOB, fill, KNOWN, 0.6)
-    assert (choice.task, fill.tried) == (4, [4]) and choice.confidence > 0.9
-    # a cell that asks for more certainty tries on, finds the second reader and waits
-    fill = _Templates({4, 5})
-    choice = choose_task(label, JOB, fill, KNOWN, 0.99)
-    assert fill.tried == [4, 5, 2, 1] and choice.task == 4
-    assert choice.confidence == pytest.approx(conf[4]) and not choice.sure(0.99)
+    assert fill.tried == [4, 5, 2, 1]
+    # both read: their likelihoods are alike, so the classifier shares the belief
+    assert choice.task == 4 and choice.confidence == pytest.approx(0.35 / 0.65, rel=0.01)
+    assert not choice.sure(0.6)
+    readings = {4: True, 5: True, 2: False, 1: False}
+    assert posterior({4: 0.35, 5: 0.30, 2: 0.20, 1: 0.15}, readings)[5] == pytest.approx(
+        0.30 / 0.65, rel=0.01
+    )
+
+
+def test_trying_stops_once_no_reading_could_make_the_choice_unsure() -> None:
+    # 0.55 reads; 0.44 could still read it: tried. 0.01 could not matter: never tried
+    fill = _Templates({1})
+    label = _label(simple_manipulation=0.55, same_shape=0.44, follow_motion=0.01)
+    choice = choose_task(label, JOB, fill, KNOWN, 0.6)
+    assert fill.tried == [1, 5] and choice.task == 1 and choice.sure(0.6)
 
 
 def test_nouns_make_task_3() -> None:
