@@ -17,8 +17,9 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -119,6 +120,17 @@ def detection_pool(detector: Any) -> ThreadPoolExecutor | None:
     if not getattr(detector, "thread_safe", False) or cores < 2:
         return None
     return ThreadPoolExecutor(max_workers=min(cores, MAX_DETECT_THREADS), thread_name_prefix="detect")
+
+
+@contextmanager
+def detecting(detector: Any) -> Iterator[ThreadPoolExecutor | None]:
+    """A :func:`detection_pool` for the captures of one stage, shut down after it."""
+    pool = detection_pool(detector)
+    try:
+        yield pool
+    finally:
+        if pool is not None:
+            pool.shutdown()
 
 
 class MissingStage(Exception):
@@ -330,15 +342,11 @@ class JobRunner:
         capture = self.component("scene_source").capture(job)
         detector = self.component("detector")
         demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
-        pool = detection_pool(detector)
-        try:
+        with detecting(detector) as pool:
             # the scene and the demo's key frames are independent captures: side by side
             scene_job = pool.submit(detector.detect, capture) if pool is not None else None
             observed = observe_demo(demo, detector, capture, self._pauses_read(job), pool)
             scene = scene_job.result() if scene_job is not None else detector.detect(capture)
-        finally:
-            if pool is not None:
-                pool.shutdown()
         self.store.save_stage(job.job_id, OBSERVED, observed)
         self.store.save_stage(job.job_id, State.DETECT, scene)
         names = ", ".join(o.class_name for o in scene.objects) or "nothing"
@@ -359,12 +367,8 @@ class JobRunner:
         if not observed.unread:
             return observed
         detector = self.component("detector")
-        pool = detection_pool(detector)
-        try:
+        with detecting(detector) as pool:
             observed = read_pauses(observed, detector, scene.capture, pool)
-        finally:
-            if pool is not None:
-                pool.shutdown()
         self.store.save_stage(job.job_id, OBSERVED, observed)
         return observed
 
