@@ -269,3 +269,28 @@ def test_a_pale_part_against_a_white_container_wall_is_found_in_a_demo_pause() -
     part = next(o for o in objects if o.id == carry.object_id)
     found = _nearest(scene, part)
     assert math.hypot(found.position[0] - part.x, found.position[1] - part.y) < 0.004
+
+
+def test_a_black_container_a_quarter_darker_than_a_dark_table_is_found_without_depth() -> None:
+    # a demo's last frame (bright/task1/seed0008): a black container on a dark grey
+    # breadboard, its floor at 0.6 of the table's brightness, a blue part in it
+    from mlmd_plugins.synthetic.scene import PlacedObject
+
+    floor = shape_of("black_container").floor
+    objects = (
+        PlacedObject(0, "black_container", 0.436, 0.194, -0.03, 1.0, 0.03, (0.096, 0.087, 0.108)),
+        PlacedObject(1, "white_container", 0.298, -0.083, 0.03, 1.0, 0.03, (0.88, 0.87, 0.87)),
+        PlacedObject(2, "letter_e", 0.425, 0.198, -2.97, 0.92, 0.015, (0.086, 0.297, 0.801), z=floor),
+        PlacedObject(3, "round", 0.497, -0.05, -0.35, 1.0, 0.025, (0.13, 0.625, 0.18)),
+    )
+    look = {
+        "exposure": 1.02, "ambient": 0.47, "diffuse": 0.55, "light_azimuth": -1.15,
+        "light_elevation": 1.22, "shadow_strength": 0.62, "table_tone": (0.133, 0.130, 0.138),
+    }  # fmt: skip
+    capture, _ = _rendered(objects, "bright", "breadboard", seed=8, **look)
+    scene = detector().detect(capture)
+    assert sorted(o.class_name for o in scene.objects) == sorted(o.class_name for o in objects)
+    for truth in objects:
+        obj = _nearest(scene, truth)
+        limit = 0.012 if truth.is_container else 0.004
+        assert math.hypot(obj.position[0] - truth.x, obj.position[1] - truth.y) < limit

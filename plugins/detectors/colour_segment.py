@@ -36,7 +36,9 @@ class ColourSettings:
 
     chroma_min: float = 0.28  # off-table colour over the table's brightness: an object
     light_ratio: float = 1.3  # brighter than this times the table: an object
-    dark_ratio: float = 0.55  # darker than this times the table: a dark object or a shadow
+    # darker than this times the table: a dark object or a shadow (a black container on a
+    # dark grey breadboard is only 0.6 of it; at 0.55, 4 of 1200 demo frames lost one)
+    dark_ratio: float = 0.65
     own_chroma: float = 0.3  # a container's own pixels: this close to its colour...
     own_ratio: tuple[float, float] = (0.35, 1.3)  # ...and this bright relative to it
     blur_sigma: float = 1.0  # pixels: noise suppression before any threshold

@@ -20,7 +20,7 @@ Settings (``stages.detector.settings`` in the cell config), all optional:
 ``max_shape_distance`` (60)
     captures without depth only: a blob farther than this from every class's template
     (squared distance in template spreads) is no catalogue object (a hand, a shadow).
-``colour_chroma`` (0.28), ``colour_light_ratio`` (1.3), ``colour_dark_ratio`` (0.55)
+``colour_chroma`` (0.28), ``colour_light_ratio`` (1.3), ``colour_dark_ratio`` (0.65)
     captures without depth only: what differs from the table in colour, brightness
     above or below it (see :mod:`.colour_segment`).
 
@@ -63,7 +63,7 @@ class OpenCVDetector(Component):
         self.colour = ColourSettings(
             chroma_min=read.number("colour_chroma", 0.28, low=0.01),
             light_ratio=read.number("colour_light_ratio", 1.3, low=1.0),
-            dark_ratio=read.number("colour_dark_ratio", 0.55, low=0.0, high=1.0),
+            dark_ratio=read.number("colour_dark_ratio", 0.65, low=0.0, high=1.0),
         )
         read.done()
         self.templates: list = []
