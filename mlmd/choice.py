@@ -34,9 +34,12 @@ from dataclasses import dataclass
 from mlmd.components import StageError
 from mlmd.model import VIDEO_TYPES, JobRequest, Prompt, TaskLabel, task_of_video_type
 
-#: how often a task's template reads a demo of its own task (``mlmd bench tasks``)
+#: how often a task's template reads a demo of its own task: ``mlmd bench tasks`` measured
+#: 95-100 % a task in the simulated cell (600 MLM(N) jobs); 0.9 keeps a refusal short of proof
 READS_OWN = 0.9
-#: how often a task's template reads a demo of another task (the same table)
+#: how often a task's template reads a demo of another video type: measured 0.4 % over all
+#: such pairs, the worst pair 7 % (task 5's demos read by task 1's template when a part in
+#: the container was missed); 2 % stands for the pairs a cell's own templates may add
 READS_OTHER = 0.02
 
 
