@@ -171,3 +171,31 @@ def test_each_template_refuses_the_demos_of_other_tasks() -> None:
     assert reads(Rearrange(), two_on_table)
     assert not reads(SimpleManipulation(), two_on_table) and not reads(FollowMotion(), two_on_table)
     assert not reads(SimpleManipulation(), back_home)  # ended where it started: task 6's demo
+
+
+def test_pick_in_order_takes_a_container_the_demo_frames_missed_from_an_unmoved_scene() -> None:
+    from mlmd_plugins.tasks.templates import PickInOrderRestore
+
+    from mlmd.model import ObservedDemo
+
+    home, first = _obj("white_container", 0.40, 0.10), _obj("white_container", 0.30, -0.10)
+    dark = _obj("black_container", 0.50, -0.10)
+    part = "letter_g"
+    # a black container in a shadow on a dark table: no demo frame finds it
+    frames = (
+        _key(KeyFrameKind.START, home, first, _obj(part, 0.40, 0.10)),
+        _key(KeyFrameKind.PAUSE, home, first, _obj(part, 0.30, -0.10)),
+        _key(KeyFrameKind.PAUSE, home, first, _obj(part, 0.50, -0.10)),
+        _key(KeyFrameKind.END, home, first, _obj(part, 0.40, 0.10)),
+    )
+    observed = ObservedDemo(None, frames)  # type: ignore[arg-type]
+    with pytest.raises(StageError, match="read 2 stops"):
+        PickInOrderRestore().stops(observed)
+    # the scene (with depth) finds it, and the containers the demo saw have not moved
+    scene = _scene(_obj("white_container", 0.401, 0.099), _obj("white_container", 0.30, -0.10), dark)
+    _, stops = PickInOrderRestore().stops(observed, scene)
+    assert [s.position[:2] for s in stops] == [(0.30, -0.10), (0.50, -0.10)]
+    # a rearranged scene says nothing about where the demo's containers were
+    moved = _scene(_obj("white_container", 0.45, 0.15), _obj("white_container", 0.30, -0.10), dark)
+    with pytest.raises(StageError, match="read 2 stops"):
+        PickInOrderRestore().stops(observed, moved)

@@ -87,6 +87,24 @@ def container_holding(obj: DetectedObject, objects: Sequence[DetectedObject]) ->
     return None
 
 
+def containers_then(first: KeyFrame, scene: DetectedScene) -> list[DetectedObject]:
+    """The containers of the demo: those its first frame shows, and, when every one of them
+    is still where it was (the scene is not rearranged), the scene's others too. A demo
+    frame has no depth, and a black container in a shadow on a dark table can be missed
+    there; the scene, seen with depth, finds it."""
+    seen = [o for o in first.objects if o.category == Category.BASE]
+    now = [o for o in scene.objects if o.category == Category.BASE]
+
+    def still(o: DetectedObject, among: Sequence[DetectedObject]) -> bool:
+        return any(
+            c.class_name == o.class_name and float(np.linalg.norm(xy(c) - xy(o))) <= STILL_M for c in among
+        )
+
+    if not seen or not all(still(o, now) for o in seen):
+        return seen
+    return seen + [o for o in now if not still(o, seen)]
+
+
 def ground(obj: DetectedObject, scene: DetectedScene, role: str, exclude: Sequence[int] = ()) -> int:
     """The index of the scene object that ``obj`` (seen in the demo) is: same class; then a
     look-alike still where the demo showed it; then the closest appearance; then, between

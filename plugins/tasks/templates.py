@@ -30,7 +30,7 @@ from mlmd.model import (
 )
 from mlmd.shapes import shape_of
 
-from .reading import container_holding, ground, match, moved_between, one_moved, xy
+from .reading import container_holding, containers_then, ground, match, moved_between, one_moved, xy
 
 #: How close (m) an object's centre must come to a demonstrated position (tasks 2 and 4).
 POSITION_TOLERANCE = 0.02
@@ -316,7 +316,9 @@ class PickInOrderRestore(TaskTemplate):
         "finally restore it into its initial container."
     )
 
-    def stops(self, observed: ObservedDemo) -> tuple[DetectedObject, list[DetectedObject]]:
+    def stops(
+        self, observed: ObservedDemo, scene: DetectedScene | None = None
+    ) -> tuple[DetectedObject, list[DetectedObject]]:
         dragged = [o for o in observed.start.objects if o.category == Category.DRAGGED]
         if len(dragged) != 1:
             raise StageError(
@@ -324,8 +326,12 @@ class PickInOrderRestore(TaskTemplate):
             )
         obj = dragged[0]
         # the containers stay put in this task: the first frame's, which the hand does not
-        # hide, are the ones the object stops in (in a pause the hand may cover one)
-        containers = [o for o in observed.start.objects if o.category == Category.BASE]
+        # hide, are the ones the object stops in (in a pause the hand may cover one); the
+        # scene's add those the first frame missed, while the scene is not rearranged
+        if scene is None:
+            containers = [o for o in observed.start.objects if o.category == Category.BASE]
+        else:
+            containers = containers_then(observed.start, scene)
         home = container_holding(obj, containers)
         stops: list[DetectedObject] = []
         for frame in (*observed.pauses(), observed.end):
@@ -356,7 +362,7 @@ class PickInOrderRestore(TaskTemplate):
         return dragged[0] if len(dragged) == 1 else None
 
     def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt:
-        obj, (first, second) = self.stops(observed)
+        obj, (first, second) = self.stops(observed, scene)
         d = ground(obj, scene, "dragged object")
         # the stops are other containers than the one the object starts in (a look-alike)
         home = container_holding(scene.objects[d], scene.objects)
