@@ -53,6 +53,13 @@ def point_in_polygon(point: Sequence[float], polygon: np.ndarray, tol: float = D
     return bool(np.count_nonzero(crosses & (x_at > p[0])) % 2)
 
 
+def inside_by(point: Sequence[float], polygon: np.ndarray, margin: float) -> bool:
+    """Whether ``point`` is inside ``polygon`` and at least ``margin`` from its boundary."""
+    p = np.asarray(point, dtype=float)
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    return float(np.min(_segment_distances(p, a, b))) >= margin and point_in_polygon(p, polygon, tol=0.0)
+
+
 def _segment_distances(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ab = b - a
     length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)

@@ -220,3 +220,41 @@ def test_a_part_lying_against_a_container_wall_is_lifted_out(planner, cell):
     # the held part is checked against the scene again once it is out
     payload, world = planner.payload, planner.plant.world_body()
     assert not planner.checker.IsCollisionFilteredBetween(payload, world)
+
+
+def test_a_part_against_a_wall_the_tool_would_hit_is_taken_off_centre(planner, cell, monkeypatch):
+    # a square touching a black container's wall (1 mm into it, as detected): the wall
+    # stands 2 mm above the square's top, and the shaft over its centre would hit it
+    import dataclasses
+
+    import mlmd_plugins.drake.planner as planner_module
+
+    from mlmd.goals import inside_by
+    from mlmd.shapes import shape_of
+
+    box = make_object(cell, "black_container", 0.42, 0.10, 0.0)
+    inner = float(shape_of("black_container").inner_outline()[:, 0].max())
+    half = float(shape_of("square").outline[:, 0].max())
+    x = 0.42 + inner - half + 0.001
+    h = shape_of("square").height + shape_of("black_container").floor
+    part = dataclasses.replace(
+        make_object(cell, "square", x, 0.10, 0.0), position=(x, 0.10, cell.table.height + h), height=h
+    )
+    scene = scene_of(cell, [box, part])
+    target = np.array([0.40, -0.15, cell.table.height + shape_of("square").height])
+    step = PickPlace(1, "square", tool_pose(np.array(part.position)), tool_pose(target), "table")
+    with monkeypatch.context() as m:
+        m.setattr(planner_module, "CUP_OFFSETS_M", ())
+        with pytest.raises(StageError, match=r"step 0 \(grasp, square\): every IK solution .* collides"):
+            planner.plan(ActionSequence(1, (step,), "test"), scene)
+    plan = planner.plan(ActionSequence(1, (step,), "test"), scene)
+    check_plan(planner, cell, plan, 1)
+    moves = [i for i in plan.items if isinstance(i, Move)]
+    at_pick = planner.tcp_pose(np.asarray(moves[1].trajectory.positions[-1])).translation()
+    at_place = planner.tcp_pose(np.asarray(moves[4].trajectory.positions[-1])).translation()
+    cup = at_pick - np.array(part.position)
+    # off the centre, away from the wall, still on the square's top face
+    assert 0.003 < np.linalg.norm(cup[:2]) < 0.009 and cup[0] < 0
+    assert inside_by(at_pick[:2], shape_of("square").placed(x, 0.10, 0.0), 0.008)
+    # set down with the same offset: the square's centre lands on the target
+    assert np.allclose(at_place - target, cup, atol=1e-3)

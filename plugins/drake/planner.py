@@ -36,6 +36,7 @@ from pydrake.planning import RobotCollisionType, SceneGraphCollisionChecker
 
 from mlmd.components import Component, ComponentContext, StageError
 from mlmd.config import CellConfig, ConfigError
+from mlmd.goals import inside_by
 from mlmd.model import ActionSequence, DetectedScene, GripperCommand, JointTrajectory, Move, PickPlace, Plan
 from mlmd.shapes import shape_of
 from mlmd.standing import standing_heights
@@ -46,6 +47,13 @@ CARRY_MARGIN_M = 0.008
 #: A joint-space line over the 8 cm approach strays 2-3 mm at its middle and not at its
 #: ends; splitting costs an IK solve and a stop mid-descent, so only worse is split.
 DESCENT_TOLERANCE_M = 0.004
+#: When the tool cannot come down on a part's centre (the part lies against a container
+#: wall the shaft would hit), the cup goes this far off the centre, in any of
+#: ``CUP_DIRECTIONS`` directions, nearest first (m)...
+CUP_OFFSETS_M = (0.004, 0.008)
+CUP_DIRECTIONS = 8
+#: ...keeping its centre this far inside the part's outline, so the lip seals on the top.
+CUP_EDGE_M = 0.008
 
 
 @dataclass(frozen=True)
@@ -265,12 +273,13 @@ class _Job:
         turn = _wrap(step.place.yaw() - step.pick.yaw())
         free = self.p.checker.CheckConfigCollisionFree
 
-        q_above_pick = self._ik(index, "approach", step, pick + up, None, q, free)
+        cup, q_above_pick, q_grasp = self._grasp(index, step, pick, up, q)
+        pick = pick + cup
+        place = place + RotationMatrix.MakeZRotation(turn).multiply(cup)  # the part turns about its centre
         yaw = _yaw(self.p.tcp_pose(q_above_pick).rotation())
         self._move(index, "approach", step, self._free_path(index, "approach", step, q, q_above_pick))
 
         self._remove_object(i)  # the cup touches it: not an obstacle for the descent
-        q_grasp = self._ik(index, "grasp", step, pick, yaw, q_above_pick, free)
         self._move(
             index,
             "grasp",
@@ -318,17 +327,66 @@ class _Job:
         self._add_object(i)  # now an obstacle where it was put down
         return q_above_place
 
+    def _grasp(
+        self, index: int, step: PickPlace, pick: np.ndarray, up: np.ndarray, q: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cup offset from the part's centre, configuration above it, at it). The centre
+        first; when every configuration at it collides, the nearest point of the part's top
+        face the tool can come down on; none, and the centre's failure fails the step."""
+        i = step.object_index
+        free = self.p.checker.CheckConfigCollisionFree
+        q_above = self._ik(index, "approach", step, pick + up, None, q, free)
+        self._remove_object(i)  # the cup touches it: not an obstacle at the grasp
+        try:
+            try:
+                yaw = _yaw(self.p.tcp_pose(q_above).rotation())
+                return np.zeros(3), q_above, self._ik(index, "grasp", step, pick, yaw, q_above, free)
+            except StageError as centred:
+                if "collides" not in str(centred):
+                    raise
+                for cup in self._cup_offsets(i, pick):
+                    # the approach is checked again with the part back, on its path
+                    q_off = self._solve(pick + cup + up, None, q, free)
+                    if q_off is None:
+                        continue
+                    yaw = _yaw(self.p.tcp_pose(q_off).rotation())
+                    q_at = self._solve(pick + cup, yaw, q_off, free)
+                    if q_at is not None:
+                        return cup, q_off, q_at
+                raise
+        finally:
+            self._add_object(i)
+
+    def _cup_offsets(self, i: int, pick: np.ndarray) -> list[np.ndarray]:
+        """Off-centre cup positions on part ``i``'s top face, nearest first."""
+        obj = self.scene.objects[i]
+        _, yaw = self.where[i]
+        outline = shape_of(obj.class_name).placed(pick[0], pick[1], yaw)
+        out = []
+        for r in CUP_OFFSETS_M:
+            for k in range(CUP_DIRECTIONS):
+                a = 2 * math.pi * k / CUP_DIRECTIONS
+                cup = np.array([r * math.cos(a), r * math.sin(a), 0.0])
+                if inside_by(pick[:2] + cup[:2], outline, CUP_EDGE_M):
+                    out.append(cup)
+        return out
+
+    def _solve(self, position, yaw, seed, accept) -> np.ndarray | None:
+        """An IK solution (see ``TcpIk.solve``), its time counted."""
+        t0 = time.perf_counter()
+        q = self.p.ik.solve(position, yaw, seed, accept)
+        self.timings["ik_s"] += time.perf_counter() - t0
+        return q
+
     def _ik(self, index, phase, step, position, yaw, seed, accept) -> np.ndarray:
         """IK for a phase's target, failing the job with the step's name when impossible."""
-        t0 = time.perf_counter()
         found = []
 
         def ok(q):
             found.append(q)
             return accept(q)
 
-        q = self.p.ik.solve(position, yaw, seed, ok)
-        self.timings["ik_s"] += time.perf_counter() - t0
+        q = self._solve(position, yaw, seed, ok)
         if q is None:
             where = "({:.3f}, {:.3f}, {:.3f}) m".format(*position)
             if found:
