@@ -7,9 +7,12 @@ Every step becomes seven items::
 
 Only the yaw of a step's pick and place poses is read: the tool always points down,
 its yaw at the pick is whatever the arm reaches best (suction does not care), and the
-part turns by the yaw difference between the place and the pick poses. While carried,
-the part is attached to the tool as collision geometry (its bottom raised by
-``CARRY_MARGIN_M``, so setting it down on a floor is not a collision).
+part turns by the yaw difference between the place and the pick poses. The cup goes on
+the part's centre; when every configuration there collides (a part against a container
+wall the shaft would hit), on the nearest point of its top face within ``CUP_OFFSETS_M``
+that works, and the part is set down with that offset, so its centre lands on the place.
+While carried, the part is attached to the tool as collision geometry (its bottom raised
+by ``CARRY_MARGIN_M``, so setting it down on a floor is not a collision).
 
 Collision checking is Drake's SceneGraphCollisionChecker over the arm, tool and table,
 with the scene's objects added per job; the object being picked is left out of the
