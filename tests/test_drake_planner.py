@@ -98,6 +98,31 @@ def test_random_scenes_every_sample_within_limits_and_clear(planner, cell):
         targets = [p for s in actions.steps for p in (s.pick, s.place)]
         for move, target in zip(grasps, targets, strict=True):
             np.testing.assert_allclose(move.tcp_positions[-1], target.position, atol=1e-3)
+        # going down and up the tool keeps its yaw (no wrist turn spins the held part)
+        for move in plan.moves():
+            if move.phase in ("grasp", "lift", "place", "retreat"):
+                yaws = [tcp_yaw(planner, q) for q in move.trajectory.positions]
+                assert np.ptp(np.unwrap(yaws)) < 0.05, (move.phase, yaws)
+
+
+def tcp_yaw(planner, q) -> float:
+    R = planner.tcp_pose(np.asarray(q)).rotation().matrix()
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def test_ik_takes_the_wrist_turn_nearest_the_seed():
+    from mlmd_plugins.drake.ik import nearest_turn
+
+    lower = np.radians([-165, -110, -110, -160, -120, -400.0])
+    upper = -lower
+    seed = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 3.0])
+    q = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 3.0 - 2 * np.pi])  # the same pose, a turn away
+    np.testing.assert_allclose(nearest_turn(q, seed, lower, upper), seed)
+    wrist = np.array([0, 0, 0, 0, 0, 6.9])
+    two_turns = nearest_turn(np.array([0, 0, 0, 0, 0, -6.5]), wrist, lower, upper)
+    assert two_turns[5] == pytest.approx(-6.5 + 4 * np.pi)
+    # a turn that would leave the limits is not taken: 1 + 2 pi is beyond 400 degrees
+    assert nearest_turn(np.array([0, 0, 0, 0, 0, 1.0]), wrist, lower, upper)[5] == 1.0
 
 
 def test_clearance_is_independently_verified_with_the_world_of_each_phase(planner, cell):

@@ -31,6 +31,22 @@ def tool_down(yaw: float) -> RotationMatrix:
     return RotationMatrix(np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]))
 
 
+def nearest_turn(q: np.ndarray, seed: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """``q`` with every joint turned by whole turns to lie nearest ``seed``, within limits.
+
+    The same pose: a joint with more than a turn of travel (the IRB120's sixth, +-400 deg)
+    reaches one angle at two positions, and the seed's weak pull on the wrist does not pick
+    one. Left a turn away from the seed, a straight move between the two would spin the tool
+    a full turn on its way down, and a part held near a wall would sweep into it.
+    """
+    out = np.array(q, dtype=float)
+    turns = np.round((seed - out) / (2 * math.pi))
+    turned = out + 2 * math.pi * turns
+    ok = (turned >= lower) & (turned <= upper)
+    out[ok] = turned[ok]
+    return out
+
+
 class TcpIk:
     """Seeded IK with random restarts for a tool-down TCP target."""
 
@@ -67,6 +83,8 @@ class TcpIk:
         for start in seeds:
             t0 = time.perf_counter()
             q = self._solve_once(np.asarray(position, float), yaw, start, seeds[0])
+            if q is not None:
+                q = nearest_turn(q, seeds[0], self.lower, self.upper)
             self.solves += 1
             self.solve_time_s += time.perf_counter() - t0
             if q is not None and accept(q):
