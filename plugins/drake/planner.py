@@ -334,29 +334,27 @@ class _Job:
         self, index: int, step: PickPlace, pick: np.ndarray, up: np.ndarray, q: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(cup offset from the part's centre, configuration above it, at it). The centre
-        first; when every configuration at it collides, the nearest point of the part's top
+        first; when no configuration at it is free, the nearest point of the part's top
         face the tool can come down on; none, and the centre's failure fails the step."""
         i = step.object_index
         free = self.p.checker.CheckConfigCollisionFree
         q_above = self._ik(index, "approach", step, pick + up, None, q, free)
+        yaw = _yaw(self.p.tcp_pose(q_above).rotation())
         self._remove_object(i)  # the cup touches it: not an obstacle at the grasp
         try:
-            try:
-                yaw = _yaw(self.p.tcp_pose(q_above).rotation())
-                return np.zeros(3), q_above, self._ik(index, "grasp", step, pick, yaw, q_above, free)
-            except StageError as centred:
-                if "collides" not in str(centred):
-                    raise
-                for cup in self._cup_offsets(i, pick):
-                    # the approach is checked again with the part back, on its path
-                    q_off = self._solve(pick + cup + up, None, q, free)
-                    if q_off is None:
-                        continue
-                    yaw = _yaw(self.p.tcp_pose(q_off).rotation())
-                    q_at = self._solve(pick + cup, yaw, q_off, free)
-                    if q_at is not None:
-                        return cup, q_off, q_at
-                raise
+            q_at = self._solve(pick, yaw, q_above, free)
+            if q_at is not None:
+                return np.zeros(3), q_above, q_at
+            for cup in self._cup_offsets(i, pick):
+                # the approach is checked again with the part back, on its path
+                q_off = self._solve(pick + cup + up, None, q, free)
+                if q_off is None:
+                    continue
+                q_at = self._solve(pick + cup, _yaw(self.p.tcp_pose(q_off).rotation()), q_off, free)
+                if q_at is not None:
+                    return cup, q_off, q_at
+            # nowhere: the centre's reason (out of reach, or every solution collides)
+            return np.zeros(3), q_above, self._ik(index, "grasp", step, pick, yaw, q_above, free)
         finally:
             self._add_object(i)
 
