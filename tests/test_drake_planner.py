@@ -283,3 +283,18 @@ def test_a_part_against_a_wall_the_tool_would_hit_is_taken_off_centre(planner, c
     assert inside_by(at_pick[:2], shape_of("square").placed(x, 0.10, 0.0), 0.008)
     # set down with the same offset: the square's centre lands on the target
     assert np.allclose(at_place - target, cup, atol=1e-3)
+
+
+def test_ik_restarts_from_home_when_the_seed_leads_nowhere(planner):
+    from mlmd_plugins.drake.ik import TcpIk
+
+    target = np.array([0.40, 0.05, 0.10])
+    args = (planner.plant, planner.handles, planner.lower, planner.upper, 0, np.random.default_rng(0))
+    bare, homed = TcpIk(*args), TcpIk(*args, home=planner.q_home)
+    # a seed SNOPT does not get from to a tool-down pose at the target
+    rng = np.random.default_rng(5)
+    seed = next(s for s in (rng.uniform(planner.lower, planner.upper) for _ in range(50))
+                if bare.solve(target, None, s) is None)  # fmt: skip
+    q = homed.solve(target, None, seed)
+    assert q is not None
+    np.testing.assert_allclose(planner.tcp_pose(q).translation(), target, atol=2e-4)

@@ -3,7 +3,8 @@
 Each solve is a small nonlinear program (SNOPT): the TCP position within a millimetre
 box, the tool's z axis along base -z (yaw free, or a given yaw), the cell's joint
 limits, and a cost on the distance to the seed so the arm moves as little as it can.
-The first try starts from the seed; restarts start from random configurations.
+The first try starts from the seed, the next from the home posture when one is given;
+the other restarts start from random configurations.
 """
 
 from __future__ import annotations
@@ -58,10 +59,15 @@ class TcpIk:
         upper: np.ndarray,
         restarts: int,
         rng: np.random.Generator,
+        home: np.ndarray | None = None,
     ) -> None:
         self.plant, self.handles = plant, handles
         self.lower, self.upper = lower, upper
         self.restarts, self.rng = restarts, rng
+        # the first restart: from the home posture SNOPT reached 40 of 40 table targets,
+        # from random configurations 13 of 40 (a seed it failed from once, all six random
+        # restarts failed too, at a plainly reachable point)
+        self.home = None if home is None else np.clip(home, lower, upper)
         self.solver = SnoptSolver()
         # for the benchmark: programs solved, and per target: solved or not, time taken
         self.solves = 0
@@ -78,6 +84,7 @@ class TcpIk:
         """A configuration putting the TCP at ``position`` pointing down (at ``yaw`` if
         given), near ``seed``, within limits, for which ``accept`` holds; None if none found."""
         seeds = [np.clip(seed, self.lower, self.upper)]
+        seeds += [self.home] if self.home is not None else []
         seeds += [self.rng.uniform(self.lower, self.upper) for _ in range(self.restarts)]
         started = time.perf_counter()
         for start in seeds:

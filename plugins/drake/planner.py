@@ -129,8 +129,10 @@ class DrakePlanner(Component):
         self.vmax = speed_limits(robot)
         self.amax = self.vmax * o.accel_factor
         self.rng = np.random.default_rng(o.seed)
-        self.ik = TcpIk(self.plant, self.handles, self.lower, self.upper, o.ik_restarts, self.rng)
         self.q_home = home(robot)
+        self.ik = TcpIk(
+            self.plant, self.handles, self.lower, self.upper, o.ik_restarts, self.rng, home=self.q_home
+        )
 
     # ----------------------------------------------------------------- kinematics
 
