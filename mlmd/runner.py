@@ -122,6 +122,12 @@ def detection_pool(detector: Any) -> ThreadPoolExecutor | None:
     return ThreadPoolExecutor(max_workers=min(cores, MAX_DETECT_THREADS), thread_name_prefix="detect")
 
 
+def reads_pauses(reader: Any) -> bool:
+    """Whether a task template or predictor reads a demo's PAUSE frames (unless it says
+    ``reads_pauses = False``, it does)."""
+    return bool(getattr(reader, "reads_pauses", True))
+
+
 @contextmanager
 def detecting(detector: Any) -> Iterator[ThreadPoolExecutor | None]:
     """A :func:`detection_pool` for the captures of one stage, shut down after it."""
@@ -360,7 +366,7 @@ class JobRunner:
         another template they are detected when it is tried)."""
         label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)
         readers = [self.plugins.task_templates().get(label.task), self.components.get("predictor")]
-        return any(getattr(r, "reads_pauses", True) for r in readers if r is not None)
+        return any(reads_pauses(r) for r in readers if r is not None)
 
     def _with_pauses(self, job: JobRequest, observed: ObservedDemo, scene: DetectedScene) -> ObservedDemo:
         """``observed`` with its PAUSE frames detected (and so stored), for a reader of them."""
@@ -382,7 +388,7 @@ class JobRunner:
 
         def fill(task: int) -> Prompt:
             nonlocal observed
-            if getattr(templates[task], "reads_pauses", True):
+            if reads_pauses(templates[task]):
                 observed = self._with_pauses(job, observed, scene)
             prompt = templates[task].fill(observed, scene, job)
             problems = check_prompt(prompt)
@@ -426,7 +432,7 @@ class JobRunner:
         scene = self.store.load_stage(job.job_id, State.DETECT)
         observed = self.store.load_stage(job.job_id, OBSERVED)
         predictor = self.component("predictor")
-        if getattr(predictor, "reads_pauses", True):
+        if reads_pauses(predictor):
             observed = self._with_pauses(job, observed, scene)
         actions = predictor.predict(prompt, scene, observed)
         plan = self.component("planner").plan(actions, scene)

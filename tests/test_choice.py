@@ -69,7 +69,10 @@ def test_the_only_reader_is_taken_at_2_percent_and_held_at_a_tenth_of_one() -> N
         expected = _share(p * A * (1 - B) ** 3, refusers)
         assert choice.task == 4 and fill.tried == [2, 5, 1, 4]
         assert choice.confidence == pytest.approx(expected) and choice.sure(0.6) is sure
-    assert 0.89 < _share(0.02 * A * (1 - B), [0.98 * (1 - A) * B]) < 0.91  # the docstring's figures
+    # the module docstring's figures: the only reader, every other template refusing
+    for p, figure in ((0.02, 0.90), (0.001, 0.31)):
+        choice = choose_task(_label(rearrange=1 - p, follow_motion=p), JOB, _Templates({4}), KNOWN, 0.6)
+        assert choice.confidence == pytest.approx(figure, abs=0.005)
 
 
 def test_two_readers_share_the_belief_and_the_job_waits() -> None:

@@ -98,7 +98,7 @@ def test_pick_in_order_reads_its_stops_though_the_hand_hides_a_container_or_misl
     at_second = _key(KeyFrameKind.PAUSE, home, first, second, _obj("letter_g", 0.50, -0.10))
     end = _key(KeyFrameKind.END, home, first, second, _obj(part, 0.40, 0.10))
     observed = ObservedDemo(None, (start, at_first, at_second, end))  # type: ignore[arg-type]
-    obj, stops = PickInOrderRestore().stops(observed)
+    obj, stops = PickInOrderRestore().stops(observed, _scene())  # a scene that shows nothing adds nothing
     assert obj.class_name == part
     assert stops == [first, second]
     # two dragged objects in a frame, neither of the part's class: that stop is not read
@@ -106,7 +106,8 @@ def test_pick_in_order_reads_its_stops_though_the_hand_hides_a_container_or_misl
         KeyFrameKind.PAUSE, home, first, second, _obj("letter_g", 0.50, -0.10), _obj("round", 0.2, 0)
     )
     with pytest.raises(StageError, match="read 2 stops"):
-        PickInOrderRestore().stops(ObservedDemo(None, (start, at_first, crowded, end)))  # type: ignore[arg-type]
+        crowded_demo = ObservedDemo(None, (start, at_first, crowded, end))  # type: ignore[arg-type]
+        PickInOrderRestore().stops(crowded_demo, _scene())
 
 
 def test_pick_in_order_never_grounds_a_stop_in_the_container_the_object_starts_in() -> None:
@@ -190,7 +191,7 @@ def test_pick_in_order_takes_a_container_the_demo_frames_missed_from_an_unmoved_
     )
     observed = ObservedDemo(None, frames)  # type: ignore[arg-type]
     with pytest.raises(StageError, match="read 2 stops"):
-        PickInOrderRestore().stops(observed)
+        PickInOrderRestore().stops(observed, _scene())
     # the scene (with depth) finds it, and the containers the demo saw have not moved
     scene = _scene(_obj("white_container", 0.401, 0.099), _obj("white_container", 0.30, -0.10), dark)
     _, stops = PickInOrderRestore().stops(observed, scene)

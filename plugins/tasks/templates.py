@@ -317,7 +317,7 @@ class PickInOrderRestore(TaskTemplate):
     )
 
     def stops(
-        self, observed: ObservedDemo, scene: DetectedScene | None = None
+        self, observed: ObservedDemo, scene: DetectedScene
     ) -> tuple[DetectedObject, list[DetectedObject]]:
         dragged = [o for o in observed.start.objects if o.category == Category.DRAGGED]
         if len(dragged) != 1:
@@ -328,10 +328,7 @@ class PickInOrderRestore(TaskTemplate):
         # the containers stay put in this task: the first frame's, which the hand does not
         # hide, are the ones the object stops in (in a pause the hand may cover one); the
         # scene's add those the first frame missed, while the scene is not rearranged
-        if scene is None:
-            containers = [o for o in observed.start.objects if o.category == Category.BASE]
-        else:
-            containers = containers_then(observed.start, scene)
+        containers = containers_then(observed.start, scene)
         home = container_holding(obj, containers)
         stops: list[DetectedObject] = []
         for frame in (*observed.pauses(), observed.end):
