@@ -63,6 +63,53 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def setup_refiner(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", type=Path, help="the YOLO-format data.yaml the detector was trained on")
+    parser.add_argument("--detector", type=Path, required=True, help="the detector's best.pt")
+    parser.add_argument("--out", type=Path, required=True, help="folder for best.pt (detector + refiner)")
+    parser.add_argument(
+        "--cell", type=Path, default=None, help="cell config of the camera, for the dataset's depth images"
+    )
+    parser.add_argument("--epochs", type=int, default=40)
+    parser.add_argument("--width", type=int, default=16, help="channels of the first layer")
+    parser.add_argument("--lr", type=float, default=0.003)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--limit", type=int, default=None, help="use only the first N training images")
+    parser.add_argument("--per-class", type=int, default=None, help="N images per class: limit = N x classes")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def run_refiner(args: argparse.Namespace) -> int:
+    from mlmd.config import ConfigError
+
+    from .learned.data import DatasetError, read_spec
+    from .learned.refine import RefineConfig, train_refiner
+
+    try:
+        limit = args.per_class * len(read_spec(args.data).names) if args.per_class else args.limit
+        cfg = RefineConfig(
+            data=str(args.data),
+            detector=str(args.detector),
+            out=str(args.out),
+            cell=str(args.cell) if args.cell else None,
+            epochs=args.epochs,
+            width=args.width,
+            lr=args.lr,
+            seed=args.seed,
+            limit=limit,
+            threads=args.threads,
+        )
+        if not args.detector.is_file():
+            raise DatasetError(f"{args.detector}: no such detector weights file")
+        metrics = train_refiner(cfg, progress=not args.quiet)
+    except (DatasetError, ConfigError) as exc:
+        print(f"mlmd train refiner: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"weights": str(Path(args.out) / "best.pt"), **metrics}, indent=1))
+    return 0
+
+
 def setup_bench(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "data", type=Path, help="a data.yaml of `mlmd synth detection` (depth and truth beside it)"
@@ -185,6 +232,12 @@ def register_all(register: Callable[..., None]) -> None:
         "train the learned object detector on a YOLO-format dataset",
         setup_train,
         run_train,
+    )
+    register(
+        ("train", "refiner"),
+        "train the learned detector's second look at each box (class from the box's own pixels and depth)",
+        setup_refiner,
+        run_refiner,
     )
     register(
         ("bench", "detect"),

@@ -3,12 +3,14 @@
     python -m mlmd_plugins.detectors.ship RUN_DIR --command "mlmd train detector ..." \
         --train-images 200 [--as learned_n5.pt] --note "..."
 
-copies RUN_DIR/best.pt to weights/learned.pt (the detector's default; ``--as`` another
-name for weights shipped beside it, such as the 5-images-per-class run the bench
-reports) and records it in weights/manifest.json, other entries kept: the exact command
-and seed, the training-set size, the validation metrics of the epoch kept as best.pt and
-of the last one, the file's sha256, size and parameter count (the manifest test checks
-them against the files).
+copies RUN_DIR/best.pt (of ``mlmd train detector``, or of ``mlmd train refiner``, which
+adds the refiner to a detector's file and copies the detector run's metrics) to
+weights/learned.pt (the detector's default; ``--as`` another name for weights shipped
+beside it, such as the 5-images-per-class run the bench reports) and records it in
+weights/manifest.json, other entries kept: the exact command and seed, the training-set
+size, the validation metrics of the epoch kept as best.pt and of the last one, the
+file's sha256, size and parameter count (the manifest test checks them against the
+files), and the refiner's training and validation where the file holds one.
 """
 
 from __future__ import annotations
@@ -52,11 +54,28 @@ def ship(run: Path, command: str, train_images: int, note: str = "", name: str =
         "names": state["names"],
         "note": note,
     }
+    if state.get("refiner"):
+        entry["refiner"] = _refiner_entry(run, state)
     path = WEIGHTS / "manifest.json"
     manifest = json.loads(path.read_text()) if path.is_file() else {"weights": {}}
     manifest["weights"][target.name] = entry
     path.write_text(json.dumps(manifest, indent=1) + "\n")
     return target
+
+
+def _refiner_entry(run: Path, state: dict) -> dict:
+    """The refiner's training settings, kept epoch's validation and size."""
+    from .learned.refine import Refiner
+
+    lines = [json.loads(x) for x in (run / "refiner_metrics.jsonl").read_text().splitlines() if x.strip()]
+    kept = [x for x in lines if x.get("kept")]
+    refiner = Refiner(len(state["names"]), int(state["refiner"]["width"]))
+    return {
+        "train": state["refiner"]["train"],
+        "epochs_run": lines[-1]["epoch"] if lines else 0,
+        "validation": kept[-1] if kept else None,
+        "parameters": count_parameters(refiner),
+    }
 
 
 def main() -> None:

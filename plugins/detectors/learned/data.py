@@ -90,12 +90,20 @@ def read_labels(path: Path, num_classes: int) -> np.ndarray:
     return np.array(rows, np.float32).reshape(-1, 5)
 
 
-def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, float]:
-    """Resize to fit ``size`` x ``size`` (padding right and bottom); returns the scale."""
+def letterbox(image: np.ndarray, size: int, multiple: int | None = None) -> tuple[np.ndarray, float]:
+    """Resize to fit ``size`` x ``size`` (padding right and bottom); returns the scale.
+
+    With ``multiple``, the padding only rounds each side up to a multiple of it (the
+    network is fully convolutional: a 640x480 camera image needs no 640x640 input, and
+    the rows of padding would cost a quarter of the inference).
+    """
     h, w = image.shape[:2]
     scale = size / max(h, w)
     resized = cv2.resize(image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
-    out = np.full((size, size, 3), 114, np.uint8)
+    rows, cols = (size, size)
+    if multiple is not None:
+        rows, cols = (-(-n // multiple) * multiple for n in resized.shape[:2])
+    out = np.full((rows, cols, 3), 114, np.uint8)
     out[: resized.shape[0], : resized.shape[1]] = resized
     return out, scale
 

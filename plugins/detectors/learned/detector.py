@@ -1,5 +1,7 @@
 """The detector ``learned``: the trained network finds boxes and classes in RGB, the
 shared geometry measures each box's object from depth (eq. 2, base frame, footprint).
+Where the weights file carries a refiner (``mlmd train refiner``, see ``refine.py``),
+each box's class is decided again from its own pixels and heights.
 
 Settings (``stages.detector.settings``), all optional:
 
@@ -48,6 +50,7 @@ class LearnedDetector(Component):
         self.geometry = geometry.Settings(min_height=read.number("min_height_mm", 5.0, low=0.5) / 1000.0)
         read.done()
         self.model = None
+        self.refiner = None
         self.names: tuple[str, ...] = ()
         self.size = 320
 
@@ -55,6 +58,7 @@ class LearnedDetector(Component):
         import torch
 
         from .model import Detector
+        from .refine import load_refiner
 
         where = self.cell.source or "cell config"
         if not self.weights.is_file():
@@ -71,25 +75,35 @@ class LearnedDetector(Component):
             )
         model = Detector(len(names), width=int(state["width"]), reg_max=int(state["reg_max"]))
         model.load_state_dict({k: v.float() for k, v in state["model"].items()})
-        model.fuse()
+        model.fuse().to(memory_format=torch.channels_last)  # see infer.predict
         torch.set_num_threads(self.threads)
         self.model, self.names, self.size = model, names, int(state["size"])
+        self.refiner = load_refiner(state.get("refiner"), len(names))
 
-    def boxes(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Boxes (N, 4) in the capture's pixels, scores and class indices."""
+    def boxes(
+        self, rgb: np.ndarray, heights: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Boxes (N, 4) in the capture's pixels, scores and class indices; ``heights``
+        above the table (eq. 2) help the refiner, where the weights carry one."""
         from ..learned.data import letterbox
         from .infer import predict
+        from .model import STRIDES
 
         if self.model is None:
             self.configure()
-        image, scale = letterbox(rgb, self.size)
+        image, scale = letterbox(rgb, self.size, multiple=max(STRIDES) * 2)
         boxes, scores, classes = predict(self.model, [image], self.conf, self.iou)[0]
-        return boxes / scale, scores, classes
+        boxes = boxes / scale
+        if self.refiner is not None:
+            from .refine import refine
+
+            return refine(self.refiner, rgb, heights, boxes, scores, self.conf, self.iou)
+        return boxes, scores, classes
 
     def detect(self, capture: SceneCapture) -> DetectedScene:
-        boxes, scores, classes = self.boxes(capture.rgb)
         table_z = self.cell.table.height
         heights = geometry.height_map(capture, table_z, self.cell.camera.depth_unit_m)
+        boxes, scores, classes = self.boxes(capture.rgb, heights)
         regions = geometry.segment(heights, capture, table_z, self.geometry)
         level = geometry.table_grey(capture, heights)
         objects = []
