@@ -98,7 +98,7 @@ def detect_without_depth(capture: SceneCapture, job: ColourDetection) -> tuple[D
 
 def convex(blob: Blob) -> Blob:
     """The blob with its mask's convex hull for its mask."""
-    points = cv2.findNonZero(blob.mask)
+    points = geometry.outline_points(blob.mask)
     hull = np.zeros_like(blob.mask)
     if points is not None:
         cv2.fillConvexPoly(hull, cv2.convexHull(points), 255)

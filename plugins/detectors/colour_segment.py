@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .geometry import outline_points
+
 
 @dataclass(frozen=True)
 class ColourSettings:
@@ -428,7 +430,7 @@ def _outline(piece: np.ndarray) -> np.ndarray:
     bays closed that a shadow across its floor or fingers on its rim cut into it (an
     object there would otherwise be outside the container); containers are convex."""
     filled = fill_holes(piece.astype(np.uint8) * 255)
-    points = cv2.findNonZero(filled)
+    points = outline_points(filled)
     if points is None:
         return filled
     hull = np.zeros_like(filled)

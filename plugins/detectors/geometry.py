@@ -259,13 +259,21 @@ def _apart_tops(
     return [np.flatnonzero(owner == j) for j in range(len(faces))]
 
 
+def outline_points(mask: np.ndarray) -> np.ndarray | None:
+    """(N, 1, 2) int32 points of a mask's outer outlines (None: an empty mask). They have the
+    pixels' own convex hull and minimum-area rectangle, from a few dozen points where the
+    pixels are thousands (hulls of whole masks were a tenth of a demo frame's detection)."""
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return np.concatenate(contours) if contours else None
+
+
 def _is_face(patch: np.ndarray, area: float, pitch: float) -> bool:
     """Whether a patch of pixels (boolean image, ``area`` of them) is the size and shape
     of an object's top face (:data:`_FACE_AREA`, :data:`_FACE_WIDTH`,
     :data:`_FACE_SOLIDITY`)."""
     if area < _FACE_AREA / pitch**2:
         return False
-    points = cv2.findNonZero(patch.astype(np.uint8))
+    points = outline_points(patch)
     (_, _), (w, h), _ = cv2.minAreaRect(points)
     hull_area = max(cv2.contourArea(cv2.convexHull(points)), 1.0)
     return (
