@@ -18,6 +18,7 @@ from mlmd_plugins.detectors.learned.refine import (
     size_features,
     train_refiner,
     window,
+    windows_of,
 )
 from mlmd_plugins.detectors.learned.train import TrainConfig, save_weights
 
@@ -47,11 +48,13 @@ def test_size_features_do_not_change_with_a_quarter_turn() -> None:
 def test_heights_become_a_channel_and_missing_depth_is_zero() -> None:
     rgb = np.full((40, 40, 3), 255, np.uint8)
     heights = np.full((40, 40), 0.025, np.float32)
-    heights[:5] = np.nan  # a hole along the top of the window
-    got = channels(rgb, heights, (20.0, 20.0), 40.0)
+    heights[:9] = np.nan  # a hole along the top of the window (it starts at row 7)
+    heights[20, 20] = np.nan  # and one in its middle
+    (got,) = windows_of(rgb, heights, np.array([[10.0, 10.0, 30.0, 30.0]]))
     assert got.shape == (CROP, CROP, 4) and got[..., :3].min() == pytest.approx(1.0)
-    assert got[CROP // 2, CROP // 2, 3] == pytest.approx(0.025 / HEIGHT_UNIT_M)
-    assert got[0, CROP // 2, 3] == 0.0
+    assert not np.isnan(got).any() and got[0, CROP // 2, 3] == 0.0
+    # a one-pixel hole only dents the interpolated window where it was
+    assert np.isclose(got[..., 3], 0.025 / HEIGHT_UNIT_M).mean() > 0.8
     assert channels(rgb, None, (20.0, 20.0), 40.0)[..., 3].max() == 0.0
 
 
