@@ -34,6 +34,7 @@ from mlmd_plugins.drake.ik import TcpIk
 from mlmd_plugins.drake.paths import connect
 from mlmd_plugins.drake.robot import home, joint_limits, speed_limits
 from mlmd_plugins.drake.timing import time_polyline
+from pydrake.common import Parallelism
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.planning import RobotCollisionType, SceneGraphCollisionChecker
 
@@ -120,6 +121,9 @@ class DrakePlanner(Component):
             edge_step_size=o.edge_step_rad,
             env_collision_padding=o.padding_m,
             self_collision_padding=0.0,
+            # one context: every check here is serial, and each scene object added per job
+            # is copied into every context (2 contexts: 0.57 ms an added shape, 1: 0.43)
+            implicit_context_parallelism=Parallelism(False),
         )
         self.plant = self.checker.plant()
         self.context = self.plant.CreateDefaultContext()
