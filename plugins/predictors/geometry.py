@@ -97,14 +97,24 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
 
 def hulls_overlap(a: np.ndarray, b: np.ndarray, gap: float = 0.0) -> bool:
     """Whether two convex polygons come closer than ``gap`` (separating axis test)."""
-    for poly in (a, b):
-        edges = np.roll(poly, -1, axis=0) - poly
-        normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1)
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
-        pa, pb = a @ normals.T, b @ normals.T
-        if np.any((pa.max(axis=0) + gap < pb.min(axis=0)) | (pb.max(axis=0) + gap < pa.min(axis=0))):
-            return False
-    return True
+    return bool(overlaps_at(a, np.zeros((1, 2)), b, gap)[0])
+
+
+def overlaps_at(a: np.ndarray, offsets: np.ndarray, b: np.ndarray, gap: float = 0.0) -> np.ndarray:
+    """(T,) whether convex polygon ``a`` moved by each of ``offsets`` (T, 2) comes closer
+    than ``gap`` to convex polygon ``b``: the separating axis test for every offset at once
+    (a free-spot search tries hundreds; one test at a time was most of task 2's PLAN)."""
+    axes = np.concatenate([_edge_normals(a), _edge_normals(b)])
+    pa, pb = a @ axes.T, b @ axes.T  # (points, axes)
+    shift = offsets @ axes.T  # (T, axes)
+    apart = (pa.max(axis=0) + shift + gap < pb.min(axis=0)) | (pb.max(axis=0) + gap < pa.min(axis=0) + shift)
+    return ~apart.any(axis=1)
+
+
+def _edge_normals(poly: np.ndarray) -> np.ndarray:
+    edges = np.roll(poly, -1, axis=0) - poly
+    normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1)
+    return normals / (np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12)
 
 
 # --------------------------------------------------------------------------- containers
@@ -203,15 +213,20 @@ def container_slots(
 
 def _first_fit(order, world, hulls, centre, to_local, half, placed):
     """The first grid point (in ``order``) and yaw where the hull fits; None if nowhere."""
+    fits = []
+    for _, hull0 in hulls:
+        # inside the region: every corner within ``half`` of the centre, in the container's frame
+        local = (hull0[None] + world[:, None, :] - centre) @ to_local.T  # (T, corners, 2)
+        ok = ~np.any(np.abs(local) > half, axis=(1, 2))
+        for other in placed:
+            ok &= ~overlaps_at(hull0, world, other, CONTAINER_CLEARANCE_M)
+        fits.append(ok)
+    fits = np.array(fits)  # (yaws, T)
     for k in order:
-        x, y = world[k]
-        for yaw, hull0 in hulls:
-            hull = hull0 + np.array([x, y])
-            if np.any(np.abs((hull - centre) @ to_local.T) > half):
-                continue
-            if any(hulls_overlap(hull, other, CONTAINER_CLEARANCE_M) for other in placed):
-                continue
-            return float(x), float(y), float(yaw), hull
+        if fits[:, k].any():
+            j = int(np.argmax(fits[:, k]))
+            x, y = world[k]
+            return float(x), float(y), float(hulls[j][0]), hulls[j][1] + np.array([x, y])
     return None
 
 
@@ -232,13 +247,10 @@ def free_spot(
     xs, ys = np.arange(x0, x1 + 1e-9, GRID_M), np.arange(y0, y1 + 1e-9, GRID_M)
     grid = np.array([(x, y) for x in xs for y in ys])
     order = np.argsort(np.linalg.norm(grid - np.asarray(near[:2]), axis=1), kind="stable")
-    for k in order:
-        x, y = grid[k]
-        hull = foot.placed(x, y, yaw)
-        lo, hi = hull.min(axis=0), hull.max(axis=0)
-        if lo[0] < x0 or hi[0] > x1 or lo[1] < y0 or hi[1] > y1:
-            continue
-        if any(hulls_overlap(hull, b, TABLE_CLEARANCE_M) for b in blocked):
-            continue
-        return float(x), float(y)
-    return None
+    hull = foot.placed(0.0, 0.0, yaw)
+    lo, hi = grid + hull.min(axis=0), grid + hull.max(axis=0)
+    fits = (lo[:, 0] >= x0) & (hi[:, 0] <= x1) & (lo[:, 1] >= y0) & (hi[:, 1] <= y1)
+    for b in blocked:
+        fits &= ~overlaps_at(hull, grid, b, TABLE_CLEARANCE_M)
+    free = order[fits[order]]
+    return (float(grid[free[0], 0]), float(grid[free[0], 1])) if len(free) else None
