@@ -281,6 +281,9 @@ def test_shipped_weights_match_their_manifest() -> None:
         model = Detector(len(state["names"]), width=state["width"])
         assert count_parameters(model) == entry["parameters"]
         assert "mlmd train detector" in entry["command"]
+        if state.get("refiner"):  # the refiner's own training, recorded beside the detector's
+            assert "mlmd train refiner" in entry["command"]
+            assert entry["refiner"]["train"] == state["refiner"]["train"]
         assert entry["validation"]["map50_95"] == max(
             v["map50_95"] for v in (entry["validation"], entry["validation_last"])
         )

@@ -37,3 +37,25 @@ def test_shipping_records_the_kept_epoch_and_keeps_other_entries(tmp_path, monke
     assert b["train"]["limit"] == 50 and b["sha256"] == hashlib.sha256(n5.read_bytes()).hexdigest()
     # the bench's default: every shipped file, the detector's default first
     assert list(_shipped(tmp_path / "weights")) == ["learned", "learned_n5"]
+
+
+def test_a_file_with_a_refiner_records_the_refiners_training(tmp_path, monkeypatch) -> None:
+    import torch
+    from mlmd_plugins.detectors.learned.refine import RefineConfig, Refiner
+
+    monkeypatch.setattr(ship, "WEIGHTS", tmp_path / "weights")
+    run = _run(tmp_path / "r", 20, [0.4, 0.5])
+    state = torch.load(run / "best.pt", weights_only=False)
+    refiner = Refiner(len(state["names"]), width=4)
+    cfg = RefineConfig(data="-", detector="-", out=str(run), seed=3)
+    state["refiner"] = {"model": refiner.state_dict(), "width": 4, "train": cfg.__dict__, "validation": {}}
+    torch.save(state, run / "best.pt")
+    lines = [{"epoch": 1, "accuracy": 0.5, "kept": True}, {"epoch": 2, "accuracy": 0.9, "kept": True}]
+    lines.append({"epoch": 3, "accuracy": 0.8})
+    (run / "refiner_metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    ship.ship(run, "mlmd train detector A && mlmd train refiner B", 200)
+    entry = json.loads((tmp_path / "weights" / "manifest.json").read_text())["weights"]["learned.pt"]
+    assert entry["validation"]["epoch"] == 20  # the detector's own kept epoch
+    assert entry["refiner"]["validation"]["epoch"] == 2 and entry["refiner"]["epochs_run"] == 3
+    assert entry["refiner"]["train"]["seed"] == 3
+    assert entry["refiner"]["parameters"] == sum(p.numel() for p in refiner.parameters())
