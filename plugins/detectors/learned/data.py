@@ -117,28 +117,32 @@ class Sample:
     name: str
 
 
+def read_labelled(path: Path, num_classes: int) -> tuple[np.ndarray, np.ndarray]:
+    """An image (RGB, full size) and its boxes (N, 5): class, x1, y1, x2, y2 in pixels."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise DatasetError(f"{path}: not a readable image")
+    h, w = bgr.shape[:2]
+    labels = read_labels(label_file(path), num_classes)
+    boxes = np.zeros((len(labels), 5), np.float32)
+    boxes[:, 0] = labels[:, 0]
+    boxes[:, 1] = (labels[:, 1] - labels[:, 3] / 2) * w
+    boxes[:, 2] = (labels[:, 2] - labels[:, 4] / 2) * h
+    boxes[:, 3] = (labels[:, 1] + labels[:, 3] / 2) * w
+    boxes[:, 4] = (labels[:, 2] + labels[:, 4] / 2) * h
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), boxes
+
+
 def load_split(folder: Path, names: tuple[str, ...], size: int, limit: int | None = None) -> list[Sample]:
     """Every image of a split (the first ``limit`` in name order), resized, with its boxes."""
     files = image_files(folder)[:limit] if limit else image_files(folder)
     samples = []
     for path in files:
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise DatasetError(f"{path}: not a readable image")
-        h, w = bgr.shape[:2]
-        image, scale = letterbox(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), size)
-        labels = read_labels(label_file(path), len(names))
-        boxes = np.zeros((len(labels), 5), np.float32)
-        boxes[:, 0] = labels[:, 0]
-        boxes[:, 1] = (labels[:, 1] - labels[:, 3] / 2) * w * scale
-        boxes[:, 2] = (labels[:, 2] - labels[:, 4] / 2) * h * scale
-        boxes[:, 3] = (labels[:, 1] + labels[:, 3] / 2) * w * scale
-        boxes[:, 4] = (labels[:, 2] + labels[:, 4] / 2) * h * scale
+        rgb, boxes = read_labelled(path, len(names))
+        image, scale = letterbox(rgb, size)
+        boxes[:, 1:] *= scale
         samples.append(Sample(image, boxes, path.stem))
     return samples
-
-
-# --------------------------------------------------------------------------- augmentation
 
 
 def augment(

@@ -46,6 +46,15 @@ class ConvBN(nn.Module):
         self.conv, self.bn = conv, nn.Identity()
 
 
+def fused(model: nn.Module) -> nn.Module:
+    """``model`` in eval mode with every :class:`ConvBN`'s batch norm folded in."""
+    model.eval()
+    for m in model.modules():
+        if isinstance(m, ConvBN):
+            m.fuse()
+    return model
+
+
 class Bottleneck(nn.Module):
     def __init__(self, c: int) -> None:
         super().__init__()
@@ -125,11 +134,7 @@ class Detector(nn.Module):
 
     def fuse(self) -> Detector:
         """Fold every batch norm into its convolution, for inference (returns ``self``)."""
-        self.eval()
-        for m in self.modules():
-            if isinstance(m, ConvBN):
-                m.fuse()
-        return self
+        return fused(self)
 
     def forward(self, x: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
         p3 = self.down3(self.stem(x))

@@ -36,8 +36,8 @@ from mlmd.config import CellConfig, load_cell_config
 from mlmd.model import SceneCapture
 
 from ..geometry import height_map
-from .data import DatasetError, _hsv, image_files, label_file, read_labels, read_spec
-from .model import ConvBN
+from .data import DatasetError, _hsv, image_files, read_labelled, read_spec
+from .model import ConvBN, fused
 
 #: window side in network pixels
 CROP = 48
@@ -77,11 +77,7 @@ class Refiner(nn.Module):
 
     def fuse(self) -> Refiner:
         """Fold the batch norms into the convolutions, for inference (returns ``self``)."""
-        self.eval()
-        for m in self.modules():
-            if isinstance(m, ConvBN):
-                m.fuse()
-        return self
+        return fused(self)
 
 
 def size_features(boxes: np.ndarray) -> np.ndarray:
@@ -220,17 +216,7 @@ def load_images(
     files = image_files(folder)[:limit] if limit else image_files(folder)
     out = []
     for path in files:
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise DatasetError(f"{path}: not a readable image")
-        h, w = bgr.shape[:2]
-        labels = read_labels(label_file(path), num_classes)
-        boxes = np.zeros((len(labels), 5), np.float32)
-        boxes[:, 0] = labels[:, 0]
-        half_w, half_h = labels[:, 3] / 2, labels[:, 4] / 2
-        boxes[:, 1], boxes[:, 3] = (labels[:, 1] - half_w) * w, (labels[:, 1] + half_w) * w
-        boxes[:, 2], boxes[:, 4] = (labels[:, 2] - half_h) * h, (labels[:, 2] + half_h) * h
-        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        rgb, boxes = read_labelled(path, num_classes)
         out.append(LabelledImage(rgb, without_holes(_heights(path, rgb, cell)), boxes))
     return out
 
