@@ -8,10 +8,14 @@ focal loss); the expected value times the stride is the distance in pixels.
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import torch
 from torch import nn
 
 STRIDES = (8, 16)
+
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 
 
 class ConvBN(nn.Module):
@@ -46,7 +50,7 @@ class ConvBN(nn.Module):
         self.conv, self.bn = conv, nn.Identity()
 
 
-def fused(model: nn.Module) -> nn.Module:
+def fused(model: ModuleT) -> ModuleT:
     """``model`` in eval mode with every :class:`ConvBN`'s batch norm folded in."""
     model.eval()
     for m in model.modules():
