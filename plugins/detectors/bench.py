@@ -162,13 +162,15 @@ def table(report: Mapping) -> str:
     """The report as a plain-text table: one row per detector and lighting condition."""
     head = (
         f"{'detector':16s} {'train/cls':>9s} {'light':6s} {'mAP50':>6s} {'50-95':>6s} {'centre':>7s} "
-        f"{'height':>7s} {'ms':>6s} {'params':>7s} {'GFLOPs':>7s}  worst classes (AP50)"
+        f"{'height':>7s} {'ms':>6s} {'params':>11s} {'GFLOPs':>7s}  worst classes (AP50)"
     )
     lines = [head, "-" * len(head)]
     for name, r in report["detectors"].items():
         per = r.get("images_per_class")
         train = str(per) if per is not None else ("all" if "weights" in r else "none")
         params = "-" if "params_m" not in r else f"{r['params_m']:.2f}M"
+        if "refiner" in r:  # the refiner's beside the detector's
+            params += f"+{r['refiner']['params_m']:.2f}M"
         flops = "-" if "gflops_640" not in r else f"{r['gflops_640']:.2f}"
         for cond in ("bright", "dim"):
             if cond not in r:
@@ -178,7 +180,7 @@ def table(report: Mapping) -> str:
             lines.append(
                 f"{name:16s} {train:>9s} {cond:6s} {c['map50']:6.3f} {c['map50_95']:6.3f} "
                 f"{_mm(c['centre_error_mm']['mean'])} {_mm(c['height_error_mm']['mean'])} "
-                f"{c['latency_ms']['mean']:6.1f} {params:>7s} {flops:>7s}  "
+                f"{c['latency_ms']['mean']:6.1f} {params:>11s} {flops:>7s}  "
                 + ", ".join(f"{k} {v:.3f}" for k, v in worst)
             )
         met = r.get("targets", {})
@@ -188,7 +190,8 @@ def table(report: Mapping) -> str:
         )
     y = report.get("yolov8n", YOLOV8N)
     lines.append(
-        f"(YOLOv8n: {y['params_m']} M parameters, {y['gflops_640']} GFLOPs at 640; centre, height in mm)"
+        f"(YOLOv8n: {y['params_m']} M parameters, {y['gflops_640']} GFLOPs at 640; centre, height in mm;"
+        " +: the refiner's parameters, its GFLOPs a box in the JSON)"
     )
     return "\n".join(lines)
 
@@ -206,7 +209,7 @@ def model_size(weights: Path) -> dict:
     state = torch.load(weights, map_location="cpu", weights_only=False)
     model = Detector(len(state["names"]), width=int(state["width"]), reg_max=int(state["reg_max"]))
     limit = (state.get("train") or {}).get("limit")
-    return {
+    out = {
         "training_images": limit,
         "images_per_class": None if limit is None else limit // max(len(state["names"]), 1),
         "params_m": count_parameters(model) / 1e6,
@@ -215,3 +218,34 @@ def model_size(weights: Path) -> dict:
         "gflops_640": count_flops(model, 640) / 1e9,
         "yolov8n": YOLOV8N,
     }
+    if state.get("refiner"):
+        out["refiner"] = _refiner_size(state)
+    return out
+
+
+def _refiner_size(state: Mapping) -> dict:
+    """Parameters (M) and GFLOPs per box of a weights file's refiner."""
+    import torch
+
+    from .learned.refine import CROP, Refiner
+
+    refiner = Refiner(len(state["names"]), int(state["refiner"]["width"]))
+    flops = 0.0
+
+    def hook(module: torch.nn.Module, _inputs, output: torch.Tensor) -> None:
+        nonlocal flops
+        if isinstance(module, torch.nn.Conv2d):
+            flops += 2.0 * module.kernel_size[0] * module.kernel_size[1] * module.in_channels * output.numel()
+        elif isinstance(module, torch.nn.Linear):
+            flops += 2.0 * module.in_features * module.out_features
+
+    handles = [
+        m.register_forward_hook(hook)
+        for m in refiner.modules()
+        if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))
+    ]
+    with torch.no_grad():
+        refiner.eval()(torch.zeros(1, 4, CROP, CROP), torch.zeros(1, 2))
+    for h in handles:
+        h.remove()
+    return {"params_m": sum(p.numel() for p in refiner.parameters()) / 1e6, "gflops_per_box": flops / 1e9}
