@@ -14,6 +14,7 @@ from mlmd_plugins.detectors.learned.data import (
     DatasetError,
     Sample,
     augment,
+    letterbox,
     load_split,
     read_labels,
     read_spec,
@@ -352,3 +353,17 @@ def test_train_detector_flags_reach_the_training_config(tmp_path, monkeypatch) -
     assert (seen["cfg"].paste, seen["cfg"].ema) == (0, 0.0)
     defaults = parser.parse_args([str(tmp_path / "data.yaml"), "--out", str(tmp_path)])
     assert (defaults.paste, defaults.ema) == (train_module.TrainConfig.paste, train_module.TrainConfig.ema)
+
+
+def test_a_non_square_camera_image_is_padded_only_to_the_coarsest_stride(tmp_path: Path) -> None:
+    image = np.zeros((360, 640, 3), np.uint8)
+    padded, scale = letterbox(image, 640, 16)
+    assert padded.shape == (368, 640, 3) and scale == 1.0  # not 640x640
+    assert letterbox(image, 640)[0].shape == (640, 640, 3)  # training's square input
+    detector = LearnedDetector(
+        ComponentContext(
+            sim_cell(), {"weights": str(_tiny_weights(tmp_path, tuple(sim_cell().classes)))}, tmp_path, "x"
+        )
+    )
+    boxes, scores, classes = detector.boxes(image)  # the pyramid's levels line up
+    assert boxes.shape[1:] == (4,) and len(scores) == len(classes) == len(boxes)

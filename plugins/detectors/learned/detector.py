@@ -91,7 +91,8 @@ class LearnedDetector(Component):
 
         if self.model is None:
             self.configure()
-        image, scale = letterbox(rgb, self.size, multiple=max(STRIDES) * 2)
+        # sides a multiple of the coarsest stride keep the pyramid's two levels aligned
+        image, scale = letterbox(rgb, self.size, multiple=max(STRIDES))
         boxes, scores, classes = predict(self.model, [image], self.conf, self.iou)[0]
         boxes = boxes / scale
         if self.refiner is not None:

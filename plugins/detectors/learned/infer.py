@@ -53,6 +53,7 @@ def to_tensor(images: list[np.ndarray]) -> torch.Tensor:
 @torch.no_grad()
 def predict(model: Detector, images: list[np.ndarray], conf: float = 0.25, iou: float = 0.6):
     model.eval()
-    # channels-last: oneDNN's convolutions run about 1.7x faster on it on this CPU
+    # channels-last: oneDNN's convolutions ran 1.4x faster on it alone on this CPU (31 -> 22 ms
+    # at 640x640, 2 threads); inside the bench's process the gain was lost in its noise
     x = to_tensor(images).contiguous(memory_format=torch.channels_last)
     return postprocess(model(x), model.reg_max, conf, iou)
