@@ -164,3 +164,15 @@ def test_prepare_with_workers_renders_the_missing_folders_whole(job: Path, tmp_p
     assert sorted(p.name for p in task1.iterdir()) == ["seed0000", "seed0001"]  # no half-written temporaries
     truth = json.loads((task1 / "seed0001" / "ground_truth.json").read_text())
     assert truth["task"] == 1 and truth["seed"] == 1 and (task1 / "seed0001" / "demo.mp4").stat().st_size > 0
+
+
+def test_detector_weights_select_the_learned_detector(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    bench.setup(parser)
+    args = parser.parse_args(["--detector-weights-normal", "n20.pt", "--weights-small", "s.pt"])
+    cell_n, data_n = bench.method_cell(CELL.source, "mlm_n", args, tmp_path)
+    assert data_n["stages"]["detector"] == {"use": "learned", "settings": {"weights": "n20.pt"}}
+    assert cell_n.stages.detector.use == "learned"
+    _, data_s = bench.method_cell(CELL.source, "mlm_s", args, tmp_path)
+    assert data_s["stages"]["detector"]["use"] == "opencv"  # no MLM(S) detector weights given
+    assert data_s["stages"]["classifier"]["settings"]["weights"] == "s.pt"

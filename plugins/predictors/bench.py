@@ -172,13 +172,16 @@ def method_cell(base: Path, method: str, args: argparse.Namespace, out: Path):
     stages = data["stages"]
     stages["predictor"] = {"use": "vima_oneshot" if method == "vima" else "grounded"}
     size = "small" if method == "mlm_s" else "normal"
-    for key, option in (("classifier", f"weights_{size}"), ("detector", f"detector_weights_{size}")):
-        weights = getattr(args, option)
-        if weights is not None:
-            stages[key] = {
-                **stages[key],
-                "settings": {**(stages[key].get("settings") or {}), "weights": str(weights)},
-            }
+    weights = getattr(args, f"weights_{size}")
+    if weights is not None:
+        classifier = stages["classifier"]
+        stages["classifier"] = {
+            **classifier,
+            "settings": {**(classifier.get("settings") or {}), "weights": str(weights)},
+        }
+    detector_weights = getattr(args, f"detector_weights_{size}")
+    if detector_weights is not None:  # trained weights are the learned detector's
+        stages["detector"] = {"use": "learned", "settings": {"weights": str(detector_weights)}}
     backend = stages["backend"]
     if args.backend_mode is not None and backend.get("use") == "drake_sim":
         backend["settings"] = {**(backend.get("settings") or {}), "mode": args.backend_mode}
