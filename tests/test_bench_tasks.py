@@ -176,3 +176,27 @@ def test_detector_weights_select_the_learned_detector(tmp_path: Path) -> None:
     _, data_s = bench.method_cell(CELL.source, "mlm_s", args, tmp_path)
     assert data_s["stages"]["detector"]["use"] == "opencv"  # no MLM(S) detector weights given
     assert data_s["stages"]["classifier"]["settings"]["weights"] == "s.pt"
+
+
+def test_a_template_that_needs_the_operator_still_reads_the_demo() -> None:
+    from mlmd.components import NeedsOperator, StageError
+    from mlmd.machine import State
+    from mlmd.runner import OBSERVED
+
+    observed = ObservedDemo(demo=None, key_frames=(), unread=())  # type: ignore[arg-type]
+    records = {OBSERVED: observed, State.DETECT: argparse.Namespace(capture=None)}
+
+    class Store:
+        def load_stage(self, job_id, key):
+            return records[key]
+
+    def template(error):
+        def fill(observed, scene, job):
+            if error is not None:
+                raise error("x")
+
+        return argparse.Namespace(fill=fill)
+
+    templates = {1: template(None), 2: template(StageError), 6: template(NeedsOperator)}
+    plugins = argparse.Namespace(task_templates=lambda: templates)
+    assert bench.template_readings(plugins, Store(), "j", None, None) == {1: True, 2: False, 6: True}

@@ -317,8 +317,10 @@ def run_job(
 
 def template_readings(plugins, store, job_id: str, job, detector) -> dict[int, bool]:
     """Whether each registered task template reads the job's demo as observed, its pause
-    frames detected (empty when the job stopped before its demo and scene were read)."""
-    from mlmd.components import StageError
+    frames detected (empty when the job stopped before its demo and scene were read). A
+    template that reads it but cannot tell two scene objects apart (``NeedsOperator``)
+    reads it: the job would wait for the operator, not refuse."""
+    from mlmd.components import NeedsOperator, StageError
     from mlmd.machine import State
     from mlmd.runner import OBSERVED, read_pauses
 
@@ -332,6 +334,8 @@ def template_readings(plugins, store, job_id: str, job, detector) -> dict[int, b
     for task, template in sorted(plugins.task_templates().items()):
         try:
             template.fill(observed, scene, job)
+            readings[task] = True
+        except NeedsOperator:
             readings[task] = True
         except StageError:
             readings[task] = False
