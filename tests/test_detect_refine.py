@@ -82,6 +82,8 @@ def test_the_refiners_class_replaces_the_detectors_and_duplicates_merge() -> Non
     # a refiner that sees only table: the scores fall below the threshold
     background = _refiner_that_says(4, 4)
     assert len(refine(background, rgb, None, boxes, scores, 0.25, 0.6)[0]) == 0
+    none = refine(background, rgb, None, np.zeros((0, 4), np.float32), np.zeros(0, np.float32), 0.25, 0.6)
+    assert [len(a) for a in none] == [0, 0, 0]
 
 
 def test_a_trained_refiner_rides_in_the_detectors_weights_file(tmp_path) -> None:

@@ -227,25 +227,9 @@ def _refiner_size(state: Mapping) -> dict:
     """Parameters (M) and GFLOPs per box of a weights file's refiner."""
     import torch
 
+    from .learned.model import count_parameters, flops_of
     from .learned.refine import CROP, Refiner
 
     refiner = Refiner(len(state["names"]), int(state["refiner"]["width"]))
-    flops = 0.0
-
-    def hook(module: torch.nn.Module, _inputs, output: torch.Tensor) -> None:
-        nonlocal flops
-        if isinstance(module, torch.nn.Conv2d):
-            flops += 2.0 * module.kernel_size[0] * module.kernel_size[1] * module.in_channels * output.numel()
-        elif isinstance(module, torch.nn.Linear):
-            flops += 2.0 * module.in_features * module.out_features
-
-    handles = [
-        m.register_forward_hook(hook)
-        for m in refiner.modules()
-        if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))
-    ]
-    with torch.no_grad():
-        refiner.eval()(torch.zeros(1, 4, CROP, CROP), torch.zeros(1, 2))
-    for h in handles:
-        h.remove()
-    return {"params_m": sum(p.numel() for p in refiner.parameters()) / 1e6, "gflops_per_box": flops / 1e9}
+    flops = flops_of(refiner, torch.zeros(1, 4, CROP, CROP), torch.zeros(1, 2))
+    return {"params_m": count_parameters(refiner) / 1e6, "gflops_per_box": flops / 1e9}

@@ -186,19 +186,29 @@ def count_parameters(model: nn.Module) -> int:
 
 
 def count_flops(model: nn.Module, size: int) -> float:
-    """Multiply-accumulates x 2 of one forward pass at ``size`` x ``size`` (convolutions)."""
+    """Multiply-accumulates x 2 of one forward pass at ``size`` x ``size``."""
+    return flops_of(model, torch.zeros(1, 3, size, size))
+
+
+def flops_of(model: nn.Module, *inputs: torch.Tensor) -> float:
+    """Multiply-accumulates x 2 of one forward pass on ``inputs`` (convolutions and linear
+    layers)."""
     total = 0.0
 
-    def hook(module: nn.Conv2d, _inputs, output: torch.Tensor) -> None:
+    def hook(module: nn.Module, _inputs, output: torch.Tensor) -> None:
         nonlocal total
-        k = module.kernel_size[0] * module.kernel_size[1] * module.in_channels // module.groups
-        total += 2.0 * k * output.numel()
+        if isinstance(module, nn.Conv2d):
+            k = module.kernel_size[0] * module.kernel_size[1] * module.in_channels // module.groups
+            total += 2.0 * k * output.numel()
+        else:
+            total += 2.0 * module.in_features * output.numel()
 
-    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, nn.Conv2d)]
+    layers = [m for m in model.modules() if isinstance(m, (nn.Conv2d, nn.Linear))]
+    handles = [m.register_forward_hook(hook) for m in layers]
     was_training = model.training
     model.eval()
     with torch.no_grad():
-        model(torch.zeros(1, 3, size, size))
+        model(*inputs)
     model.train(was_training)
     for h in handles:
         h.remove()

@@ -36,6 +36,7 @@ from mlmd.config import CellConfig, load_cell_config
 from mlmd.model import SceneCapture
 
 from ..geometry import height_map
+from ..metrics import iou_matrix
 from .data import DatasetError, _hsv, image_files, read_labelled, read_spec
 from .model import ConvBN, fused
 
@@ -168,8 +169,8 @@ def refine(
     from .infer import nms
 
     p = probabilities(refiner, rgb, heights, boxes)
-    classes = p[:, :-1].argmax(1) if len(p) else np.zeros(0, np.int64)
-    new_scores = np.sqrt(scores * p[np.arange(len(p)), classes]) if len(p) else np.zeros(0)
+    classes = p[:, :-1].argmax(1)
+    new_scores = np.sqrt(scores * p[np.arange(len(p)), classes])
     keep = new_scores > conf
     boxes, new_scores, classes = boxes[keep], new_scores[keep], classes[keep]
     if len(boxes) == 0:
@@ -233,14 +234,6 @@ def _heights(image: Path, rgb: np.ndarray, cell: CellConfig | None) -> np.ndarra
     return height_map(capture, cell.table.height, cell.camera.depth_unit_m)
 
 
-def _iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    w = np.clip(np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0]), 0, None)
-    h = np.clip(np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1]), 0, None)
-    inter = w * h
-    area = (box[2] - box[0]) * (box[3] - box[1])
-    return inter / (area + (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]) - inter + 1e-9)
-
-
 def _views(
     item: LabelledImage, rng: np.random.Generator, background: int, background_class: int
 ) -> list[tuple[np.ndarray, np.ndarray, int]]:
@@ -268,7 +261,7 @@ def _views(
             else:
                 cx, cy = rng.uniform(side / 2, iw - side / 2), rng.uniform(side / 2, ih - side / 2)
             box = np.array([cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2])
-            if not len(gt) or _iou(box, gt).max() < 0.25:
+            if not len(gt) or iou_matrix(box[None], gt).max() < 0.25:
                 out.append((_one_view(item, box, rng), size_features(box[None])[0], background_class))
                 break
     return out
