@@ -20,14 +20,22 @@ from mlmd_plugins.detectors.learned.data import (
     read_spec,
 )
 from mlmd_plugins.detectors.learned.detector import SHIPPED, LearnedDetector
-from mlmd_plugins.detectors.learned.infer import nms
+from mlmd_plugins.detectors.learned.infer import nms, postprocess
 from mlmd_plugins.detectors.learned.loss import DetectionLoss
-from mlmd_plugins.detectors.learned.model import Detector, anchor_points, count_parameters, flatten
+from mlmd_plugins.detectors.learned.model import (
+    Detector,
+    anchor_points,
+    count_parameters,
+    decode_distances,
+    distances_to_boxes,
+    flatten,
+    network_of,
+)
 from mlmd_plugins.detectors.learned.paste import _turn, object_mask, paste, pieces_of
 from mlmd_plugins.detectors.learned.train import EMA, TrainConfig, save_weights
 from mlmd_plugins.detectors.metrics import ImageResult, evaluate
 
-from mlmd.components import ComponentContext
+from mlmd.components import ComponentContext, StageError
 from mlmd.config import ConfigError
 from mlmd.model import Category
 from tests.test_detect_scenes import sim_cell
@@ -279,8 +287,7 @@ def test_shipped_weights_match_their_manifest() -> None:
         state = torch.load(path, map_location="cpu", weights_only=False)
         assert tuple(state["names"]) == tuple(sim_cell().classes)
         assert state["train"]["limit"] == entry["train_images"] and state["train"]["seed"] == entry["seed"]
-        model = Detector(len(state["names"]), width=state["width"])
-        assert count_parameters(model) == entry["parameters"]
+        assert count_parameters(network_of(state)) == entry["parameters"]
         assert "mlmd train detector" in entry["command"]
         if state.get("refiner"):  # the refiner's own training, recorded beside the detector's
             assert "mlmd train refiner" in entry["command"]
@@ -330,6 +337,51 @@ def test_training_can_start_from_given_weights(tmp_path: Path) -> None:
     assert convs and all(torch.equal(got[k], want[k]) for k in convs)
     with pytest.raises(DatasetError, match="width"):
         train(dataclasses.replace(cfg, out=str(tmp_path / "r2"), width=16, init=str(start)), progress=False)
+    with pytest.raises(DatasetError, match="heads 16"):
+        train(
+            dataclasses.replace(cfg, out=str(tmp_path / "r3"), head_width=16, init=str(start)), progress=False
+        )
+
+
+def test_the_head_width_is_kept_in_the_weights_file_and_old_files_load(tmp_path: Path) -> None:
+    names = ("a", "b", "c")
+    narrow = Detector(len(names), width=8, head_width=12)
+    assert narrow.heads[0].cls[0].conv.out_channels == 12
+    assert count_parameters(narrow) < count_parameters(Detector(len(names), width=8))
+    save_weights(narrow, names, TrainConfig(data="-", out="-", size=96), tmp_path / "n.pt")
+    state = torch.load(tmp_path / "n.pt", weights_only=False)
+    loaded = network_of(state)
+    assert loaded.head_width == 12
+    assert all(
+        torch.equal(v.half().float(), loaded.state_dict()[k].float()) for k, v in narrow.state_dict().items()
+    )
+    del state["head_width"]  # a file written before the setting: the old default heads
+    state["model"] = Detector(len(names), width=8).state_dict()
+    assert network_of(state).head_width == 64
+
+
+def test_postprocess_decodes_only_the_cells_above_the_threshold_with_the_same_boxes() -> None:
+    torch.manual_seed(3)
+    model = Detector(3, width=8)
+    for head in model.heads:  # a spread of scores around the threshold
+        torch.nn.init.normal_(head.cls[-1].bias, -1.0, 1.5)
+    model.eval()
+    with torch.no_grad():
+        outputs = model(torch.rand(2, 3, 96, 128))
+    got = postprocess(outputs, model.reg_max, conf=0.3, iou=0.5)
+    # every cell decoded, then the threshold and the same class-wise NMS
+    box_logits, cls_logits, sizes = flatten(outputs)
+    points, strides = anchor_points(sizes)
+    every = distances_to_boxes(points, decode_distances(box_logits, model.reg_max) * strides[:, None])
+    for b, (boxes, scores, classes) in enumerate(got):
+        best, cls = cls_logits[b].sigmoid().max(-1)
+        sel = best > 0.3
+        assert 0 < len(boxes) <= int(sel.sum())
+        bx, sc, cl = every[b][sel], best[sel], cls[sel]
+        keep = nms(bx + cl[:, None].float() * 10000.0, sc, 0.5)
+        np.testing.assert_allclose(boxes, bx[keep].numpy(), atol=1e-4)
+        np.testing.assert_allclose(scores, sc[keep].numpy(), atol=1e-6)
+        np.testing.assert_array_equal(classes, cl[keep].numpy())
 
 
 def test_train_detector_flags_reach_the_training_config(tmp_path, monkeypatch) -> None:
@@ -367,3 +419,25 @@ def test_a_non_square_camera_image_is_padded_only_to_the_coarsest_stride(tmp_pat
     )
     boxes, scores, classes = detector.boxes(image)  # the pyramid's levels line up
     assert boxes.shape[1:] == (4,) and len(scores) == len(classes) == len(boxes)
+
+
+def test_detect_measures_the_boxes_with_depth_read_beside_the_network(tmp_path: Path) -> None:
+    from mlmd_plugins.detectors import geometry
+
+    from tests.test_detect_scenes import Prism, draw_scene
+
+    cell = sim_cell()
+    weights = _tiny_weights(tmp_path, tuple(cell.classes))
+    detector = LearnedDetector(
+        ComponentContext(cell, {"weights": str(weights), "conf": 0.0}, tmp_path, "learned")
+    )
+    capture = draw_scene([Prism("square", 0.4, 0.0), Prism("hexagon", 0.45, 0.1)])
+    scene = detector.detect(capture)
+    assert scene.objects  # conf 0: the untrained network's boxes all stand
+    heights = geometry.height_map(capture, cell.table.height, cell.camera.depth_unit_m)
+    boxes, _, _ = detector.boxes(capture.rgb, heights)  # the serial path: the same boxes
+    assert sorted(o.box for o in scene.objects) == sorted(tuple(float(v) for v in b) for b in boxes)
+    # the depth's errors still reach the caller from the other thread
+    bad = dataclasses.replace(capture, depth_mm=capture.depth_mm[:-8])
+    with pytest.raises(StageError, match="depth image"):
+        detector.detect(bad)

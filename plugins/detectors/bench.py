@@ -204,10 +204,10 @@ def model_size(weights: Path) -> dict:
     """Parameters (M) and GFLOPs at the network's input and at 640 of a weights file."""
     import torch
 
-    from .learned.model import Detector, count_flops, count_parameters
+    from .learned.model import count_flops, count_parameters, network_of
 
     state = torch.load(weights, map_location="cpu", weights_only=False)
-    model = Detector(len(state["names"]), width=int(state["width"]), reg_max=int(state["reg_max"]))
+    model = network_of(state)
     limit = (state.get("train") or {}).get("limit")
     out = {
         "training_images": limit,

@@ -17,6 +17,9 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=int, default=320, help="network input size (images are letterboxed)")
     parser.add_argument("--crop", type=int, default=192, help="training window size; 0 for whole images")
     parser.add_argument("--width", type=int, default=24, help="channels of the first stage (model size)")
+    parser.add_argument(
+        "--head-width", type=int, default=None, help="channels of the heads (default: max(2 x width, 64))"
+    )
     parser.add_argument("--lr", type=float, default=0.002)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--limit", type=int, default=None, help="use only the first N training images")
@@ -45,6 +48,7 @@ def run_train(args: argparse.Namespace) -> int:
             batch=args.batch,
             size=args.size,
             width=args.width,
+            head_width=args.head_width,
             crop=args.crop or None,
             lr=args.lr,
             seed=args.seed,

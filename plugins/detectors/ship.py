@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from .learned.model import Detector, count_flops, count_parameters
+from .learned.model import count_flops, count_parameters, network_of
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
@@ -34,7 +34,7 @@ def ship(run: Path, command: str, train_images: int, note: str = "", name: str =
     WEIGHTS.mkdir(exist_ok=True)
     shutil.copyfile(run / "best.pt", target)
     state = torch.load(target, map_location="cpu", weights_only=False)
-    model = Detector(len(state["names"]), width=int(state["width"]), reg_max=int(state["reg_max"]))
+    model = network_of(state)
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
     evaluated = [x for x in lines if "map50" in x]
     # best.pt is the evaluated epoch of the highest mAP@0.5:0.95 (the first of equals)

@@ -20,6 +20,7 @@ through the box centre with its catalogue height, since nothing better is known.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +58,7 @@ class LearnedDetector(Component):
     def configure(self) -> None:
         import torch
 
-        from .model import Detector
+        from .model import network_of
         from .refine import load_refiner
 
         where = self.cell.source or "cell config"
@@ -73,40 +74,59 @@ class LearnedDetector(Component):
                 f"the detector's weights ({self.weights.name}) know {', '.join(unknown)}, which the classes "
                 "table does not list; add them (with their category) or train on this cell's classes",
             )
-        model = Detector(len(names), width=int(state["width"]), reg_max=int(state["reg_max"]))
-        model.load_state_dict({k: v.float() for k, v in state["model"].items()})
+        model = network_of(state)
         model.fuse().to(memory_format=torch.channels_last)  # see infer.predict
         torch.set_num_threads(self.threads)
         self.model, self.names, self.size = model, names, int(state["size"])
         self.refiner = load_refiner(state.get("refiner"), len(names))
+        self._depth_pool = ThreadPoolExecutor(1, thread_name_prefix="learned-depth")
 
     def boxes(
         self, rgb: np.ndarray, heights: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Boxes (N, 4) in the capture's pixels, scores and class indices; ``heights``
         above the table (eq. 2) help the refiner, where the weights carry one."""
+        if self.model is None:
+            self.configure()
+        return self._refined(rgb, heights, *self._network(rgb))
+
+    def _network(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from ..learned.data import letterbox
         from .infer import predict
         from .model import STRIDES
 
-        if self.model is None:
-            self.configure()
         # sides a multiple of the coarsest stride keep the pyramid's two levels aligned
         image, scale = letterbox(rgb, self.size, multiple=max(STRIDES))
         boxes, scores, classes = predict(self.model, [image], self.conf, self.iou)[0]
-        boxes = boxes / scale
-        if self.refiner is not None:
-            from .refine import refine
+        return boxes / scale, scores, classes
 
-            return refine(self.refiner, rgb, heights, boxes, scores, self.conf, self.iou)
-        return boxes, scores, classes
+    def _refined(
+        self, rgb: np.ndarray, heights: np.ndarray | None, boxes: np.ndarray, scores: np.ndarray, classes
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.refiner is None:
+            return boxes, scores, classes
+        from .refine import refine
 
-    def detect(self, capture: SceneCapture) -> DetectedScene:
+        return refine(self.refiner, rgb, heights, boxes, scores, self.conf, self.iou)
+
+    def _depth(self, capture: SceneCapture) -> tuple[np.ndarray, list[geometry.Region], float]:
+        """Heights above the table (eq. 2), the objects' regions and the table's grey."""
         table_z = self.cell.table.height
         heights = geometry.height_map(capture, table_z, self.cell.camera.depth_unit_m)
-        boxes, scores, classes = self.boxes(capture.rgb, heights)
         regions = geometry.segment(heights, capture, table_z, self.geometry)
-        level = geometry.table_grey(capture, heights)
+        return heights, regions, geometry.table_grey(capture, heights)
+
+    def detect(self, capture: SceneCapture) -> DetectedScene:
+        if self.model is None:
+            self.configure()
+        # The depth geometry does not need the boxes, so it runs on a second thread while the
+        # network runs: the small network leaves part of the second core idle between its
+        # layers (measured on 2 cores: about 9 ms a scene less at 512 px).
+        depth = self._depth_pool.submit(self._depth, capture)
+        found = self._network(capture.rgb)
+        heights, regions, level = depth.result()
+        boxes, scores, classes = self._refined(capture.rgb, heights, *found)
+        table_z = self.cell.table.height
         objects = []
         for box, score, cls in zip(boxes, scores, classes, strict=True):
             name = self.names[int(cls)]

@@ -29,16 +29,16 @@ def postprocess(
     """Per image: boxes (N, 4) xyxy in input pixels, scores (N,), classes (N,)."""
     box_logits, cls_logits, sizes = flatten(outputs)
     points, strides = anchor_points(sizes)
-    boxes = distances_to_boxes(points, decode_distances(box_logits, reg_max) * strides[:, None])
-    scores = cls_logits.sigmoid()
     out = []
-    for b in range(len(boxes)):
-        best, cls = scores[b].max(-1)
-        sel = best > conf
-        bx, sc, cl = boxes[b][sel], best[sel], cls[sel]
-        if len(sc) > 10 * max_det:
-            top = sc.topk(10 * max_det).indices
-            bx, sc, cl = bx[top], sc[top], cl[top]
+    for b in range(len(box_logits)):
+        best, cls = cls_logits[b].max(-1)
+        best = best.sigmoid()  # the best class's logit decides: the sigmoid keeps the order
+        sel = torch.nonzero(best > conf).squeeze(1)
+        if len(sel) > 10 * max_det:
+            sel = sel[best[sel].topk(10 * max_det).indices]
+        # only the cells above the threshold have their distances decoded (a few of 5000)
+        ltrb = decode_distances(box_logits[b, sel][None], reg_max)[0] * strides[sel, None]
+        bx, sc, cl = distances_to_boxes(points[sel], ltrb), best[sel], cls[sel]
         # class-wise NMS in one pass: boxes of different classes are shifted apart
         keep = nms(bx + cl[:, None].float() * 10000.0, sc, iou)[:max_det]
         out.append((bx[keep].numpy(), sc[keep].numpy(), cl[keep].numpy()))

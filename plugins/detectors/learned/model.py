@@ -116,10 +116,15 @@ class Head(nn.Module):
 class Detector(nn.Module):
     """The whole network. ``forward`` returns per level (box logits, class logits)."""
 
-    def __init__(self, num_classes: int, width: int = 32, reg_max: int = 16) -> None:
+    def __init__(
+        self, num_classes: int, width: int = 32, reg_max: int = 16, head_width: int | None = None
+    ) -> None:
         super().__init__()
         w = width
         self.num_classes, self.reg_max, self.width = num_classes, reg_max, width
+        # the heads run at the finest grid, so their width sets most of the cost (half the
+        # FLOPs at the default); weights files from before this setting used the default
+        self.head_width = head_width or default_head_width(width)
         self.stem = nn.Sequential(ConvBN(3, w // 2, 3, 2), ConvBN(w // 2, w, 3, 2), CSP(w, w, 1))
         self.down3 = nn.Sequential(ConvBN(w, 2 * w, 3, 2), CSP(2 * w, 2 * w, 2))  # stride 8
         self.down4 = nn.Sequential(ConvBN(2 * w, 4 * w, 3, 2), CSP(4 * w, 4 * w, 2), SPPF(4 * w))  # 16
@@ -127,7 +132,7 @@ class Detector(nn.Module):
         self.fuse3 = CSP(6 * w, 2 * w, 1)
         self.reduce = ConvBN(2 * w, 2 * w, 3, 2)
         self.fuse4 = CSP(6 * w, 4 * w, 1)
-        head = max(2 * w, 64)
+        head = self.head_width
         self.heads = nn.ModuleList(
             [Head(2 * w, num_classes, reg_max, head), Head(4 * w, num_classes, reg_max, head)]
         )
@@ -146,6 +151,23 @@ class Detector(nn.Module):
         n3 = self.fuse3(torch.cat([self.up(p4), p3], dim=1))
         n4 = self.fuse4(torch.cat([self.reduce(n3), p4], dim=1))
         return [self.heads[0](n3), self.heads[1](n4)]
+
+
+def default_head_width(width: int) -> int:
+    return max(2 * width, 64)
+
+
+def network_of(state: dict) -> Detector:
+    """The network a weights file describes (class names, width, heads, DFL bins), with its
+    weights loaded."""
+    model = Detector(
+        len(state["names"]),
+        width=int(state["width"]),
+        reg_max=int(state["reg_max"]),
+        head_width=int(state.get("head_width") or default_head_width(int(state["width"]))),
+    )
+    model.load_state_dict({k: v.float() for k, v in state["model"].items()})
+    return model
 
 
 def anchor_points(sizes: list[tuple[int, int]], device=None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -24,7 +24,7 @@ from ..metrics import ImageResult, evaluate
 from .data import DatasetError, augment, load_split, read_spec
 from .infer import predict, to_tensor
 from .loss import DetectionLoss
-from .model import Detector, anchor_points, flatten
+from .model import Detector, anchor_points, flatten, network_of
 from .paste import pieces_of
 
 
@@ -36,6 +36,7 @@ class TrainConfig:
     batch: int = 8
     size: int = 320
     width: int = 24
+    head_width: int | None = None  # None: the network's default for ``width``
     crop: int | None = 192  # training windows (px of the network input); None: whole images
     lr: float = 0.002
     seed: int = 0
@@ -54,7 +55,9 @@ class EMA:
     averages do not hold on to the initial weights."""
 
     def __init__(self, model: Detector, decay: float, ramp: float = 100.0) -> None:
-        self.model = Detector(model.num_classes, width=model.width, reg_max=model.reg_max)
+        self.model = Detector(
+            model.num_classes, width=model.width, reg_max=model.reg_max, head_width=model.head_width
+        )
         self.model.load_state_dict(model.state_dict())
         self.model.eval()
         for p in self.model.parameters():
@@ -104,7 +107,7 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = False) -> dict
     train_set = load_split(spec.train, spec.names, cfg.size, cfg.limit)
     val_set = load_split(spec.val, spec.names, cfg.size)
     bank = [p for s in train_set for p in pieces_of(s.image, s.boxes)] if cfg.paste > 0 else []
-    model = Detector(len(spec.names), width=cfg.width)
+    model = Detector(len(spec.names), width=cfg.width, head_width=cfg.head_width)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=5e-4)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch)
     total_steps = cfg.epochs * steps_per_epoch
@@ -121,12 +124,17 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = False) -> dict
     last = out / "last.pt"
     if cfg.init and not (resume and last.is_file()):
         start = torch.load(cfg.init, map_location="cpu", weights_only=False)
-        if tuple(start["names"]) != tuple(spec.names) or int(start["width"]) != cfg.width:
+        begun = network_of(start)
+        if tuple(start["names"]) != tuple(spec.names) or (begun.width, begun.head_width) != (
+            model.width,
+            model.head_width,
+        ):
             raise DatasetError(
-                f"{cfg.init}: weights for classes {start['names']} at width {start['width']}, "
-                f"expected {list(spec.names)} at width {cfg.width}"
+                f"{cfg.init}: weights for classes {start['names']} at width {begun.width} (heads "
+                f"{begun.head_width}), expected {list(spec.names)} at width {model.width} "
+                f"(heads {model.head_width})"
             )
-        model.load_state_dict({k: v.float() for k, v in start["model"].items()})
+        model.load_state_dict(begun.state_dict())
     ema = EMA(model, cfg.ema) if cfg.ema > 0 else None
     if resume and last.is_file():
         state = torch.load(last, weights_only=False)
@@ -206,6 +214,7 @@ def save_weights(model: Detector, names, cfg: TrainConfig, path: Path) -> None:
             "model": state,
             "names": list(names),
             "width": model.width,
+            "head_width": model.head_width,
             "reg_max": model.reg_max,
             "size": cfg.size,
             "train": asdict(cfg),
