@@ -86,7 +86,8 @@ def test_the_refiners_class_replaces_the_detectors_and_duplicates_merge() -> Non
     assert [len(a) for a in none] == [0, 0, 0]
 
 
-def test_a_trained_refiner_rides_in_the_detectors_weights_file(tmp_path) -> None:
+def test_a_trained_refiner_rides_in_the_detectors_weights_file(tmp_path, monkeypatch) -> None:
+    from mlmd_plugins.detectors.learned import refine as refine_module
     from mlmd_plugins.synthetic.dataset import write_detection
 
     cell = sim_cell()
@@ -104,12 +105,20 @@ def test_a_trained_refiner_rides_in_the_detectors_weights_file(tmp_path) -> None
         batch=16,
         threads=1,
     )
+    accuracy = refine_module._accuracy
+
+    def detector_retrained_meanwhile(*args):  # the detector's run writes a newer best.pt
+        save_weights(Detector(len(names), width=8), names, TrainConfig(data="-", out="-", size=96), det)
+        return accuracy(*args)
+
+    monkeypatch.setattr(refine_module, "_accuracy", detector_retrained_meanwhile)
     train_refiner(cfg, progress=False)
     lines = (tmp_path / "run" / "refiner_metrics.jsonl").read_text().splitlines()
     losses = [float(line.split('"loss": ')[1].split(",")[0]) for line in lines]
     assert len(losses) == 3 and losses[-1] < losses[0]
     state = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
     assert state["names"] == list(names) and state["refiner"]["width"] == 4
+    assert state["size"] == 96  # the detector's file as it was when the refiner was saved
     assert load_refiner(state["refiner"], len(names)) is not None and load_refiner(None, 3) is None
     detector = LearnedDetector(
         ComponentContext(cell, {"weights": str(tmp_path / "run" / "best.pt")}, tmp_path, "learned")

@@ -293,15 +293,15 @@ def _accuracy(refiner: Refiner, items: list[LabelledImage], names: tuple[str, ..
 
 def train_refiner(cfg: RefineConfig, progress: bool = True) -> dict:
     """Train the refiner and write ``out/best.pt``: the detector's weights file with the
-    refiner added (the ``learned`` detector then uses it). Returns the validation metrics."""
+    refiner added (the ``learned`` detector then uses it). Returns the validation metrics.
+
+    The refiner learns from the labelled boxes alone, never from the detector's output, so
+    the detector's file is read again when the refiner is saved: the two may train side by
+    side, and the refiner joins the detector's last ``best.pt``."""
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     spec = read_spec(Path(cfg.data))
-    detector = torch.load(cfg.detector, map_location="cpu", weights_only=False)
-    if tuple(detector["names"]) != tuple(spec.names):
-        raise DatasetError(
-            f"{cfg.detector}: a detector for {detector['names']}, the data has {list(spec.names)}"
-        )
+    _detector_for(cfg.detector, spec.names)
     cell = load_cell_config(Path(cfg.cell)) if cfg.cell else None
     train_items = load_images(spec.train, len(spec.names), cell, cfg.limit)
     val_items = load_images(spec.val, len(spec.names), cell)
@@ -351,7 +351,7 @@ def train_refiner(cfg: RefineConfig, progress: bool = True) -> dict:
             )
     assert best_state is not None
     model.load_state_dict(best_state)
-    state = dict(detector)
+    state = _detector_for(cfg.detector, spec.names)
     state["refiner"] = {
         "model": {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()},
         "width": cfg.width,
@@ -363,6 +363,14 @@ def train_refiner(cfg: RefineConfig, progress: bool = True) -> dict:
     if detector_metrics.is_file():  # the detector's run, for shipping the file with both
         shutil.copyfile(detector_metrics, out / "metrics.jsonl")
     return metrics
+
+
+def _detector_for(path: str, names: tuple[str, ...]) -> dict:
+    """The detector's weights file, which must know the dataset's classes in its order."""
+    detector = torch.load(path, map_location="cpu", weights_only=False)
+    if tuple(detector["names"]) != tuple(names):
+        raise DatasetError(f"{path}: a detector for {detector['names']}, the data has {list(names)}")
+    return detector
 
 
 def load_refiner(state: dict | None, num_classes: int) -> Refiner | None:
