@@ -109,12 +109,17 @@ class LearnedDetector(Component):
 
         return refine(self.refiner, rgb, heights, boxes, scores, self.conf, self.iou)
 
-    def _depth(self, capture: SceneCapture) -> tuple[np.ndarray, list[geometry.Region], float]:
-        """Heights above the table (eq. 2), the objects' regions and the table's grey."""
+    def _depth(
+        self, capture: SceneCapture
+    ) -> tuple[np.ndarray, list[geometry.Region], list[geometry.Measurement | None]]:
+        """Heights above the table (eq. 2), the objects' regions and each one's measurement
+        (which needs no box: a region is measured the same whichever box it falls in)."""
         table_z = self.cell.table.height
         heights = geometry.height_map(capture, table_z, self.cell.camera.depth_unit_m)
         regions = geometry.segment(heights, capture, table_z, self.geometry)
-        return heights, regions, geometry.table_grey(capture, heights)
+        level = geometry.table_grey(capture, heights)
+        measured = [geometry.measure(r, capture, heights, table_z, level, self.geometry) for r in regions]
+        return heights, regions, measured
 
     def detect(self, capture: SceneCapture) -> DetectedScene:
         if self.model is None:
@@ -124,15 +129,15 @@ class LearnedDetector(Component):
         # layers (measured on 2 cores: about 9 ms a scene less at 512 px).
         depth = self._depth_pool.submit(self._depth, capture)
         found = self._network(capture.rgb)
-        heights, regions, level = depth.result()
+        heights, regions, measured = depth.result()
         boxes, scores, classes = self._refined(capture.rgb, heights, *found)
         table_z = self.cell.table.height
         objects = []
         for box, score, cls in zip(boxes, scores, classes, strict=True):
             name = self.names[int(cls)]
             category = category_of(self.cell.classes, name)
-            region = _region_in(box, regions)
-            m = geometry.measure(region, capture, heights, table_z, level, self.geometry) if region else None
+            at = _region_in(box, regions)
+            m = measured[at] if at is not None else None
             if m is None:
                 objects.append(self._flat(box, name, category, float(score), capture))
             else:
@@ -174,15 +179,13 @@ class LearnedDetector(Component):
         )
 
 
-def _region_in(box, regions: list[geometry.Region]) -> geometry.Region | None:
-    """The region most of whose pixels lie in ``box`` and that fills it most."""
+def _region_in(box, regions: list[geometry.Region]) -> int | None:
+    """The index of the region most of whose pixels lie in ``box`` and that fills it most."""
     x1, y1, x2, y2 = box
     best, best_count = None, 0
-    for r in regions:
+    for i, r in enumerate(regions):
         inside = (r.cols >= x1) & (r.cols < x2) & (r.rows >= y1) & (r.rows < y2)
         count = int(inside.sum())
         if count > best_count and count >= 0.5 * len(r.rows):
-            best, best_count = r, count
-    if best is None:
-        return None
+            best, best_count = i, count
     return best
