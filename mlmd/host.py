@@ -31,3 +31,26 @@ def machine_facts(**versions: str) -> dict:
         **versions,
         "load_average": list(os.getloadavg()),
     }
+
+
+def cpu_ticks(stat: Path = Path("/proc/stat")) -> tuple[int, int] | None:
+    """(stolen, total) CPU ticks of the whole machine since boot, from /proc/stat (Linux);
+    None where there is no such file. Stolen time is what the hypervisor gave to other
+    guests while this one wanted to run: on a shared VM it moves every timing."""
+    try:
+        fields = stat.read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 9:
+        return None
+    ticks = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    return ticks[7], sum(ticks)
+
+
+def steal_since(start: tuple[int, int] | None, stat: Path = Path("/proc/stat")) -> float | None:
+    """The fraction of CPU time stolen by the hypervisor since ``start`` (a
+    :func:`cpu_ticks`), None where unknown."""
+    now = cpu_ticks(stat)
+    if start is None or now is None or now[1] <= start[1]:
+        return None
+    return (now[0] - start[0]) / (now[1] - start[1])

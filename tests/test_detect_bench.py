@@ -57,6 +57,7 @@ def test_bench_reports_every_detector_and_regime_by_lighting(data, tmp_path, cap
             assert c["latency_ms"]["mean"] > 0
             assert {"mean", "p95", "max", "n"} <= set(c["centre_error_mm"]) | set(c["height_error_mm"])
         assert "all_met" in entry["targets"]
+        assert entry["cpu_steal"] is None or 0.0 <= entry["cpu_steal"] <= 1.0
     opencv = report["detectors"]["opencv"]
     assert opencv["training_images"] == 0 and "training-free" in opencv["note"]
     assert opencv["bright"]["map50"] > 0.5  # a real detector on real renders
@@ -108,5 +109,7 @@ def test_table_lists_each_lighting_and_missed_targets() -> None:
     for cond in ("bright", "dim"):
         entry[cond].update({"map50_95": 0.8, "per_class_ap50": {"square": 0.9}, "latency_ms": {"mean": 10.0}})
     entry["targets"] = check_targets(entry, 20)
+    entry.update({"cpu_steal": 0.25, "gflops_at_input": 1.02, "input_size": 512})
     text = table({"detectors": {"learned:x": {**entry, "images_per_class": 20, "weights": "w"}}})
     assert text.count("learned:x") == 2 and "missed bright_map50>=0.99" in text
+    assert "hypervisor while timing: 25%" in text and "1.02@512" in text

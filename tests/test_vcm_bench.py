@@ -51,6 +51,7 @@ def test_bench_reports_accuracy_by_lighting_size_and_latency(weights, tmp_path, 
     assert report["paper"]["parameters"] == pytest.approx(121.4e6)
     lat = report["latency"]
     assert lat["runs"] == 3 and 0 < lat["decode_median_ms"] <= lat["median_ms"] * 2
+    assert lat["cpu_steal"] is None or 0.0 <= lat["cpu_steal"] <= 1.0
     assert "cores" in report["machine"] and report["views"] == 1
     out = capsys.readouterr().out
     assert "MLM(S)" in out and "GFLOPs" in out

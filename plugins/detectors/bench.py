@@ -65,14 +65,18 @@ def load_bench_set(data_yaml: Path, cell: CellConfig) -> list[BenchImage]:
 
 def bench_detector(detector, images: list[BenchImage], names: tuple[str, ...]) -> dict:
     """Metrics of one detector over ``images``, overall and per lighting condition."""
+    from mlmd.host import cpu_ticks, steal_since
+
     if images:
         detector.detect(images[0].capture)  # warm-up: lazy imports, cached camera maps
     per_image = []
+    ticks = cpu_ticks()
     for item in images:
         start = time.perf_counter()
         scene = detector.detect(item.capture)
         per_image.append((item, scene, time.perf_counter() - start))
-    report = {"all": _summarise(per_image, names)}
+    # the hypervisor's share of the CPU while timing: the latency is only comparable at ~0
+    report: dict = {"cpu_steal": steal_since(ticks), "all": _summarise(per_image, names)}
     for lighting in ("bright", "dim"):
         subset = [p for p in per_image if p[0].lighting == lighting]
         if subset:
@@ -171,7 +175,7 @@ def table(report: Mapping) -> str:
         params = "-" if "params_m" not in r else f"{r['params_m']:.2f}M"
         if "refiner" in r:  # the refiner's beside the detector's
             params += f"+{r['refiner']['params_m']:.2f}M"
-        flops = "-" if "gflops_640" not in r else f"{r['gflops_640']:.2f}"
+        flops = "-" if "gflops_at_input" not in r else f"{r['gflops_at_input']:.2f}@{r['input_size']}"
         for cond in ("bright", "dim"):
             if cond not in r:
                 continue
@@ -185,13 +189,16 @@ def table(report: Mapping) -> str:
             )
         met = r.get("targets", {})
         missed = [k for k, v in met.items() if k != "all_met" and not v]
+        steal = r.get("cpu_steal")
+        stolen = f"; CPU stolen by the hypervisor while timing: {steal:.0%}" if steal is not None else ""
         lines.append(
-            f"{'':16s} targets: {'all met' if met.get('all_met') else 'missed ' + ', '.join(missed)}"
+            f"{'':16s} targets: {'all met' if met.get('all_met') else 'missed ' + ', '.join(missed)}{stolen}"
         )
     y = report.get("yolov8n", YOLOV8N)
     lines.append(
-        f"(YOLOv8n: {y['params_m']} M parameters, {y['gflops_640']} GFLOPs at 640; centre, height in mm;"
-        " +: the refiner's parameters, its GFLOPs a box in the JSON)"
+        f"(YOLOv8n: {y['params_m']} M parameters, {y['gflops_640']} GFLOPs at 640; GFLOPs@the network's "
+        "input size; centre, height in mm; ms: mean a scene; +: the refiner's parameters, its GFLOPs a box "
+        "in the JSON)"
     )
     return "\n".join(lines)
 

@@ -120,6 +120,8 @@ def threshold_sweep(confidence, right, thresholds=SWEEP) -> list[dict]:
 def latency(classifier, video: Path, runs: int) -> dict:
     """Median decode+inference time of one demo, and the two parts apart."""
 
+    from mlmd.host import cpu_ticks, steal_since
+
     from .video import probe, read_frames, sample_indices
 
     loaded = classifier.loaded
@@ -127,6 +129,7 @@ def latency(classifier, video: Path, runs: int) -> dict:
     for _ in range(3):
         classifier.probabilities(video)
     total, decode, infer = [], [], []
+    ticks = cpu_ticks()
     for _ in range(runs):
         t0 = time.perf_counter()
         classifier.probabilities(video)
@@ -153,6 +156,7 @@ def latency(classifier, video: Path, runs: int) -> dict:
         "p90_ms": round(1000 * sorted(total)[int(0.9 * (len(total) - 1))], 1),
         "decode_median_ms": ms(decode),
         "inference_median_ms": ms(infer),
+        "cpu_steal": steal_since(ticks),  # the hypervisor's share of the CPU while timing
     }
 
 
@@ -279,5 +283,10 @@ def format_report(report: dict) -> str:
         lines.append(
             f"latency: {lt['median_ms']} ms median (decode {lt['decode_median_ms']}, inference "
             f"{lt['inference_median_ms']}) for a {lt['duration_s']} s demo, {lt['runs']} runs"
+            + (
+                f"; CPU stolen by the hypervisor: {lt['cpu_steal']:.0%}"
+                if lt.get("cpu_steal") is not None
+                else ""
+            )
         )
     return "\n".join(lines)
