@@ -16,6 +16,11 @@ Settings (``stages.detector.settings``), all optional:
 
 Where a box holds no depth (a demo frame, a hole), the object is put on the table plane
 through the box centre with its catalogue height, since nothing better is known.
+
+Where a scene's time goes (the shipped weights, 2 cores): the network at its input size
+(512 px) about 22 ms, with the depth geometry (heights, regions, their measurements, about
+14 ms) on a second thread beside it; then the refiner, about 5 ms. ``mlmd bench detect``
+measures the whole.
 """
 
 from __future__ import annotations
