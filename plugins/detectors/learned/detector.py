@@ -59,6 +59,7 @@ class LearnedDetector(Component):
         self.refiner = None
         self.names: tuple[str, ...] = ()
         self.size = 320
+        self._depth_pool: ThreadPoolExecutor | None = None  # made by configure()
 
     def configure(self) -> None:
         import torch
@@ -106,7 +107,12 @@ class LearnedDetector(Component):
         return boxes / scale, scores, classes
 
     def _refined(
-        self, rgb: np.ndarray, heights: np.ndarray | None, boxes: np.ndarray, scores: np.ndarray, classes
+        self,
+        rgb: np.ndarray,
+        heights: np.ndarray | None,
+        boxes: np.ndarray,
+        scores: np.ndarray,
+        classes: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.refiner is None:
             return boxes, scores, classes
@@ -131,7 +137,8 @@ class LearnedDetector(Component):
             self.configure()
         # The depth geometry does not need the boxes, so it runs on a second thread while the
         # network runs: the small network leaves part of the second core idle between its
-        # layers (measured on 2 cores: about 9 ms a scene less at 512 px).
+        # layers (measured on 2 cores: 5-9 ms a scene less at 512 px).
+        assert self._depth_pool is not None
         depth = self._depth_pool.submit(self._depth, capture)
         found = self._network(capture.rgb)
         heights, regions, measured = depth.result()
