@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -114,7 +116,7 @@ def test_a_trained_refiner_rides_in_the_detectors_weights_file(tmp_path, monkeyp
     monkeypatch.setattr(refine_module, "_accuracy", detector_retrained_meanwhile)
     train_refiner(cfg, progress=False)
     lines = (tmp_path / "run" / "refiner_metrics.jsonl").read_text().splitlines()
-    losses = [float(line.split('"loss": ')[1].split(",")[0]) for line in lines]
+    losses = [json.loads(line)["loss"] for line in lines]
     assert len(losses) == 3 and losses[-1] < losses[0]
     state = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
     assert state["names"] == list(names) and state["refiner"]["width"] == 4

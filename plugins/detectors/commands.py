@@ -34,13 +34,11 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from .learned.data import DatasetError, read_spec
+    from .learned.data import DatasetError
     from .learned.train import TrainConfig, train
 
     try:
-        limit = args.limit
-        if args.per_class:
-            limit = args.per_class * len(read_spec(args.data).names)
+        limit = _limit(args)
         cfg = TrainConfig(
             data=str(args.data),
             out=str(args.out),
@@ -67,6 +65,14 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _limit(args: argparse.Namespace) -> int | None:
+    """The training images to use: ``--per-class`` N times the dataset's classes, else
+    ``--limit``."""
+    from .learned.data import read_spec
+
+    return args.per_class * len(read_spec(args.data).names) if args.per_class else args.limit
+
+
 def setup_refiner(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="the YOLO-format data.yaml the detector was trained on")
     parser.add_argument("--detector", type=Path, required=True, help="the detector's best.pt")
@@ -87,11 +93,11 @@ def setup_refiner(parser: argparse.ArgumentParser) -> None:
 def run_refiner(args: argparse.Namespace) -> int:
     from mlmd.config import ConfigError
 
-    from .learned.data import DatasetError, read_spec
+    from .learned.data import DatasetError
     from .learned.refine import RefineConfig, train_refiner
 
     try:
-        limit = args.per_class * len(read_spec(args.data).names) if args.per_class else args.limit
+        limit = _limit(args)
         cfg = RefineConfig(
             data=str(args.data),
             detector=str(args.detector),

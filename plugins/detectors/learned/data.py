@@ -193,10 +193,12 @@ def augment(
         image, pasted = paste_pieces(np.ascontiguousarray(image), boxes[area > 0], bank, rng, count)
         kept = np.concatenate([kept, pasted])
     # colour last, on the window only: per-pixel, so the same as on the whole image, cheaper
-    return _hsv(np.ascontiguousarray(image), rng), kept
+    return recoloured(np.ascontiguousarray(image), rng), kept
 
 
-def _hsv(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def recoloured(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The image with random brightness, saturation, hue and sensor noise (shared by the
+    detector's and the refiner's training)."""
     # dim rooms are the hard case: gains reach well below 1, with warm or cool casts
     gain_v = math.exp(rng.uniform(math.log(0.3), math.log(1.3)))
     gain_s = rng.uniform(0.6, 1.4)

@@ -124,7 +124,7 @@ class Detector(nn.Module):
         self.num_classes, self.reg_max, self.width = num_classes, reg_max, width
         # the heads run at the finest grid, so their width sets most of the cost (half the
         # FLOPs at the default); weights files from before this setting used the default
-        self.head_width = head_width or default_head_width(width)
+        self.head_width = head_width or max(2 * w, 64)
         self.stem = nn.Sequential(ConvBN(3, w // 2, 3, 2), ConvBN(w // 2, w, 3, 2), CSP(w, w, 1))
         self.down3 = nn.Sequential(ConvBN(w, 2 * w, 3, 2), CSP(2 * w, 2 * w, 2))  # stride 8
         self.down4 = nn.Sequential(ConvBN(2 * w, 4 * w, 3, 2), CSP(4 * w, 4 * w, 2), SPPF(4 * w))  # 16
@@ -153,10 +153,6 @@ class Detector(nn.Module):
         return [self.heads[0](n3), self.heads[1](n4)]
 
 
-def default_head_width(width: int) -> int:
-    return max(2 * width, 64)
-
-
 def network_of(state: dict) -> Detector:
     """The network a weights file describes (class names, width, heads, DFL bins), with its
     weights loaded."""
@@ -164,7 +160,7 @@ def network_of(state: dict) -> Detector:
         len(state["names"]),
         width=int(state["width"]),
         reg_max=int(state["reg_max"]),
-        head_width=int(state.get("head_width") or default_head_width(int(state["width"]))),
+        head_width=state.get("head_width"),  # None in files from before the setting
     )
     model.load_state_dict({k: v.float() for k, v in state["model"].items()})
     return model

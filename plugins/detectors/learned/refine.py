@@ -37,7 +37,7 @@ from mlmd.model import SceneCapture
 
 from ..geometry import height_map
 from ..metrics import iou_matrix
-from .data import DatasetError, _hsv, image_files, read_labelled, read_spec
+from .data import DatasetError, image_files, read_labelled, read_spec, recoloured
 from .model import ConvBN, fused
 
 #: window side in network pixels
@@ -273,7 +273,7 @@ def _one_view(item: LabelledImage, box: np.ndarray, rng: np.random.Generator) ->
     heights = item.heights if rng.random() >= NO_DEPTH else None
     view = channels(item.rgb, heights, ((x1 + x2) / 2, (y1 + y2) / 2), side, float(rng.uniform(0, 360)))
     rgb = np.clip(view[..., :3] * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    view[..., :3] = _hsv(rgb, rng).astype(np.float32) / 255.0
+    view[..., :3] = recoloured(rgb, rng).astype(np.float32) / 255.0
     return view
 
 
