@@ -39,6 +39,8 @@ FREE_Y = (-0.25, 0.25)
 GRID_M = 0.005
 #: the finer grid container slots are searched on (m): parts fit there with millimetres to spare
 SLOT_GRID_M = 0.002
+#: container slots: grid points tested at once (a slot is usually among the first)
+FIT_BLOCK = 64
 
 
 def wrap(angle: float) -> float:
@@ -212,22 +214,29 @@ def container_slots(
 
 
 def _first_fit(order, world, hulls, centre, to_local, half, placed):
-    """The first grid point (in ``order``) and yaw where the hull fits; None if nowhere."""
-    fits = []
-    for _, hull0 in hulls:
-        # inside the region: every corner within ``half`` of the centre, in the container's frame
-        local = (hull0[None] + world[:, None, :] - centre) @ to_local.T  # (T, corners, 2)
-        ok = ~np.any(np.abs(local) > half, axis=(1, 2))
-        for other in placed:
-            ok &= ~overlaps_at(hull0, world, other, CONTAINER_CLEARANCE_M)
-        fits.append(ok)
-    fits = np.array(fits)  # (yaws, T)
-    for k in order:
-        if fits[:, k].any():
-            j = int(np.argmax(fits[:, k]))
+    """The first grid point (in ``order``) and yaw where the hull fits; None if nowhere.
+
+    Grid points are tried a block at a time, in order: a slot is usually among the first
+    few, and testing every point at every yaw was most of task 6's PLAN."""
+    for start in range(0, len(order), FIT_BLOCK):
+        block = order[start : start + FIT_BLOCK]
+        fits = np.array([_fits(hull0, world[block], centre, to_local, half, placed) for _, hull0 in hulls])
+        hit = np.flatnonzero(fits.any(axis=0))
+        if hit.size:
+            k, j = block[hit[0]], int(np.argmax(fits[:, hit[0]]))
             x, y = world[k]
             return float(x), float(y), float(hulls[j][0]), hulls[j][1] + np.array([x, y])
     return None
+
+
+def _fits(hull0, points, centre, to_local, half, placed) -> np.ndarray:
+    """(T,) whether ``hull0`` moved to each of ``points`` lies within ``half`` of the
+    container's centre (in its frame) and clear of every hull in ``placed``."""
+    local = (hull0[None] + points[:, None, :] - centre) @ to_local.T  # (T, corners, 2)
+    ok = ~np.any(np.abs(local) > half, axis=(1, 2))
+    for other in placed:
+        ok &= ~overlaps_at(hull0, points, other, CONTAINER_CLEARANCE_M)
+    return ok
 
 
 # --------------------------------------------------------------------------- the table
