@@ -99,3 +99,16 @@ def test_clip_normalisation_makes_a_dim_clip_look_like_a_bright_one():
     assert np.abs(fb - fd).mean() > 1.0  # a fixed scale does not
     with pytest.raises(ValueError, match="normalisation"):
         normalise(bright, "none")
+
+
+def test_clip_normalisation_is_the_per_channel_standard_score():
+    rng = np.random.default_rng(1)
+    clip = rng.integers(0, 256, (3, 20, 24, 3)).astype(np.uint8)
+    clip[..., 2] //= 4  # a channel with its own statistics
+    x = clip.astype(np.float64) / 255.0
+    expected = (x - x.mean(axis=(0, 1, 2))) / x.std(axis=(0, 1, 2))
+    got = normalise(clip, "clip")
+    assert got.flags["C_CONTIGUOUS"]
+    assert np.abs(got - expected.transpose(0, 3, 1, 2)).max() < 1e-4
+    fixed = normalise(clip, "fixed")
+    assert np.abs(fixed - ((x - 0.5) / 0.25).transpose(0, 3, 1, 2)).max() < 1e-5

@@ -152,13 +152,19 @@ def normalise(clip: np.ndarray, mode: str = "clip") -> np.ndarray:
     deviation, so a dim or tinted video looks like a bright one up to noise.
     ``fixed``: scale to [0, 1] and centre at 0.5 (for comparison).
     """
-    x = clip.astype(np.float32) / 255.0
     if mode == "clip":
-        mean = x.mean(axis=(0, 1, 2), keepdims=True)
-        std = x.std(axis=(0, 1, 2), keepdims=True)
-        x = (x - mean) / np.maximum(std, 1e-3)
+        # the statistics from the uint8 pixels, then one scale and shift per channel: a
+        # third of a job's CLASSIFY went to doing this in float arrays (25 ms against 4)
+        t, h, w, c = clip.shape
+        mean, std = cv2.meanStdDev(np.ascontiguousarray(clip).reshape(t * h, w, c))
+        std = np.maximum(std.ravel() / 255.0, 1e-3)
+        scale = 1.0 / (255.0 * std)
+        offset = mean.ravel() / 255.0 / std
     elif mode == "fixed":
-        x = (x - 0.5) / 0.25
+        scale, offset = np.full(clip.shape[-1], 1.0 / (255.0 * 0.25)), np.full(clip.shape[-1], 2.0)
     else:
         raise ValueError(f"normalisation must be 'clip' or 'fixed', got {mode!r}")
-    return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
+    x = np.ascontiguousarray(clip.transpose(0, 3, 1, 2), dtype=np.float32)
+    x *= scale.astype(np.float32)[None, :, None, None]
+    x -= offset.astype(np.float32)[None, :, None, None]
+    return x
