@@ -6,10 +6,10 @@ Settings (cell config ``stages.classifier.settings``):
 * ``views``: test-time views averaged (1, 2, 4 or 8: the clip, then turned by half and
   quarter turns, then mirrored; training saw all eight); default 1. Each view is one more
   clip through the network, batched together
-* ``threads``: torch intra-op threads (default 1: the earlier 1.2 M-parameter conv-stem
-  model ran in ~24 ms on one core, the shipped 1.27 M cnn-stem one (1.52 GFLOPs) in 68 ms
-  with other trainings holding the machine; two threads stall whenever anything else
-  holds the other core: measured 28 ms to over 1 s per clip with a training run beside it)
+* ``threads``: torch intra-op threads (default 2, as the learned detector: the shipped
+  224 px model takes 28 ms on two threads and 50 ms on one, and nothing else runs while a
+  job classifies. Set 1 on a machine that other work keeps busy: two threads stall when
+  anything holds the other core, 28 ms to over 1 s per clip with a training run beside it)
 
 Tasks 1 and 3 share the ``simple_manipulation`` video type; the job decides: novel
 nouns given -> task 3, else task 1. Whether a label is confident enough is the runner's
@@ -96,7 +96,7 @@ class VcmClassifier(Component):
 
     def __init__(self, settings: Mapping[str, object]) -> None:
         self.weights = Path(str(settings.get("weights") or DEFAULT_WEIGHTS)).expanduser()
-        threads = settings.get("threads", 1)
+        threads = settings.get("threads", 2)
         if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
             raise ConfigError(
                 None, "stages.classifier.settings.threads", f"expected a positive integer, got {threads!r}"
