@@ -1,6 +1,6 @@
 """``mlmd bench plan``: the Drake planner over random reachable scenes.
 
-Measures, per scene: the job's planning time (IK, paths, Toppra, checks; the planner is
+Measures, per scene: the job's planning time (IK, paths, timing, checks; the planner is
 configured once beforehand, as the daemon does), its steps, the trajectory duration,
 and every IK target's success and time. Prints a summary; ``--json PATH`` saves it with
 the per-scene figures, the machine and the settings.

@@ -18,8 +18,8 @@ Collision checking is Drake's SceneGraphCollisionChecker over the arm, tool and 
 with the scene's objects added per job; the object being picked is left out of the
 world for the descent to it, and the object just placed for the retreat from it.
 Paths: straight joint-space edges when collision-free and inside the workspace, else
-RRT-Connect with shortcuts (:mod:`mlmd_plugins.drake.paths`). Timing: Toppra per
-straight segment (:mod:`mlmd_plugins.drake.timing`).
+RRT-Connect with shortcuts (:mod:`mlmd_plugins.drake.paths`). Timing: the time-optimal
+trapezoid of each straight segment (:mod:`mlmd_plugins.drake.timing`).
 """
 
 from __future__ import annotations
@@ -460,7 +460,7 @@ class _Job:
     def _move(self, index: int, phase: str, step: PickPlace, waypoints: list[np.ndarray]) -> None:
         p, o = self.p, self.p.options
         t0 = time.perf_counter()
-        times, positions = time_polyline(p.plant, waypoints, p.vmax, p.amax, o.sample_dt_s)
+        times, positions = time_polyline(waypoints, p.vmax, p.amax, o.sample_dt_s)
         t1 = time.perf_counter()
         tcp = p.tcp_positions(positions)
         ws = self.cell.workspace
