@@ -1,0 +1,86 @@
+"""Decoding a demo once, in parts side by side: the same frames as one pass, or one pass."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import mlmd.video as video
+
+
+def _mp4(path: Path, frames: int, fps: float = 30.0) -> Path:
+    """An mp4v video whose every frame differs (a bar that moves a pixel a frame on noise)."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (96, 64))
+    rng = np.random.default_rng(0)
+    for i in range(frames):
+        frame = rng.integers(60, 90, (64, 96, 3), dtype=np.uint8)
+        frame[:, i % 96] = 255
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+def _one_pass(path: Path) -> video._Part:
+    cap = cv2.VideoCapture(str(path))
+    fps, count = cap.get(cv2.CAP_PROP_FPS), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    return video._read(path, 0, None, max(1, round(fps / video.SAMPLE_FPS)), count - 1, None)
+
+
+def _same(decoded: video.DecodedDemo, reference: video._Part) -> bool:
+    return (
+        decoded.indices == tuple(reference.indices)
+        and decoded.frame_count == reference.end
+        and all(np.array_equal(a, b) for a, b in zip(decoded.frames, reference.frames, strict=True))
+    )
+
+
+@pytest.fixture
+def reads(monkeypatch):
+    """The (start, stop) of every part read."""
+    calls: list[tuple[int, int | None]] = []
+    real = video._read
+
+    def spy(path, start, stop, *args):
+        calls.append((start, stop))
+        return real(path, start, stop, *args)
+
+    monkeypatch.setattr(video, "_read", spy)
+    video._decode.cache_clear()
+    yield calls
+    video._decode.cache_clear()
+
+
+def test_a_demo_decoded_in_parts_is_the_demo_decoded_in_one(tmp_path: Path, reads) -> None:
+    path = _mp4(tmp_path / "demo.mp4", 200)
+    reference = _one_pass(path)
+    reads.clear()
+    decoded = video.decode(path)
+    assert _same(decoded, reference)
+    assert decoded.frame_count == 200 and decoded.indices[-1] == 199  # the last frame, always
+    assert all(i % 3 == 0 for i in decoded.indices[:-1])  # 10 samples a second at 30 fps
+    if (os.cpu_count() or 1) >= 2:
+        assert reads == [(0, 99), (99, None)]  # two parts, joined at a sample
+
+
+def test_a_seek_that_lands_off_is_caught_and_the_demo_decoded_in_one(
+    tmp_path: Path, reads, monkeypatch
+) -> None:
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("one core: no parts")
+    path = _mp4(tmp_path / "demo.mp4", 200)
+    reference = _one_pass(path)
+    monkeypatch.setattr(video, "_seek", lambda cap, index: cap.set(cv2.CAP_PROP_POS_FRAMES, index + 1))
+    reads.clear()
+    assert _same(video.decode(path), reference)
+    assert reads[-1] == (0, None)  # the parts did not join: one pass
+
+
+def test_a_short_demo_is_decoded_in_one_pass(tmp_path: Path, reads) -> None:
+    path = _mp4(tmp_path / "demo.mp4", 50)
+    assert _same(video.decode(path), _one_pass(path))
+    assert reads[-1] == (0, None) and len(reads) == 2  # the reference's and decode's own
