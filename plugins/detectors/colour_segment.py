@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .geometry import outline_points
+from .geometry import components, outline_points
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,7 @@ def table_model(image: np.ndarray, block: int = 16) -> TableModel:
     bh, bw = h // block, w // block
     # block medians over a quarter of each block's pixels: texture, holes and noise gone
     cells = image[: bh * block : 2, : bw * block : 2].reshape(bh, block // 2, bw, block // 2, 3)
-    med = np.median(cells.transpose(0, 2, 1, 3, 4).reshape(bh, bw, -1, 3), axis=2)
+    med = _median_last(np.ascontiguousarray(cells.transpose(0, 2, 4, 1, 3)).reshape(bh, bw, 3, -1))
     flat = med.reshape(-1, 3)
     colour = np.median(flat, axis=0)
     direction = colour / max(float(np.linalg.norm(colour)), 1e-6)
@@ -125,6 +125,14 @@ def table_model(image: np.ndarray, block: int = 16) -> TableModel:
     grey_cells = flat[good] if good.any() else flat
     grey = float(np.median(grey_cells @ np.array([0.299, 0.587, 0.114])))
     return TableModel(direction.astype(np.float32), surface.astype(np.float32), grey)
+
+
+def _median_last(values: np.ndarray) -> np.ndarray:
+    """``np.median`` over the last, contiguous axis (what np.median does, without its copy
+    of a strided axis: a quarter of the table model's time)."""
+    k = values.shape[-1]
+    middle = np.partition(values, [(k - 1) // 2, k // 2], axis=-1)[..., (k - 1) // 2 : k // 2 + 1]
+    return np.mean(middle, axis=-1)
 
 
 def relative_to(image: np.ndarray, direction: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -183,7 +191,7 @@ def segment_colour(
     fg = (chroma_s > settings.chroma_min) | (ratio_s > settings.light_ratio) | (ratio_s < settings.dark_ratio)
     k9 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
     big = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, k9)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(big, connectivity=8)
+    n, labels, stats, _ = components(big, 8)
     blobs: list[Blob] = []
     foreign = np.zeros((h, w), bool)  # inside containers: what is not the container's colour
     inside = np.zeros((h, w), bool)
@@ -210,7 +218,7 @@ def segment_colour(
     # dragged objects: off the table's colour outside containers, off the container's inside
     small = np.where(inside, foreign, col).astype(np.uint8)
     small = cv2.morphologyEx(small, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(small, connectivity=8)
+    n, labels, stats, _ = components(small, 8)
     lo, hi = dragged_area_px
     containers = list(blobs)
     for label in range(1, n):
@@ -249,7 +257,7 @@ def split_at_edges(
     reference = float(np.median(intensity[mask > 0]))
     interior = (mask > 0) & (grad < 0.6 * reference)
     interior = cv2.morphologyEx(interior.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(interior, connectivity=4)
+    n, labels, stats, _ = components(interior, 4)
     keep = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_area]
     if len(keep) < 2:
         return [(mask, offset)]
@@ -443,7 +451,7 @@ def _outline(piece: np.ndarray) -> np.ndarray:
 def _pieces(own: np.ndarray, area_px: float) -> list[np.ndarray]:
     """The connected pieces of a container's colour mask that may be a container."""
     own_u8 = cv2.morphologyEx(own.astype(np.uint8) * 255, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(own_u8, connectivity=8)
+    n, labels, stats, _ = components(own_u8, 8)
     return [labels == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= 0.3 * area_px]
 
 

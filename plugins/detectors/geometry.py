@@ -186,7 +186,7 @@ def segment(heights: np.ndarray, capture: SceneCapture, table_z: float, settings
         grid |= (cv2.filter2D(grid, -1, _CROSS, borderType=cv2.BORDER_CONSTANT) >= 3).astype(np.uint8)
     opened = cv2.morphologyEx(grid, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
     opened = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    n, labels, stats, _ = components(opened, 8)
     # what the opening took from a face's edge goes back to the object beside it
     near = cv2.dilate(labels.astype(np.float32), np.ones((5, 5), np.uint8)).astype(labels.dtype)
     labels = np.where((labels == 0) & (grid > 0), near, labels)
@@ -248,7 +248,7 @@ def _apart_tops(
     high = hs >= top - settings.top_tolerance
     mask[rows[high] - r0, cols[high] - c0] = 1
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, labels, stats, _ = components(mask, 8)
     faces = [i for i in range(1, n) if _is_face(labels == i, float(stats[i, cv2.CC_STAT_AREA]), pitch)]
     if len(faces) < 2:
         return everything
@@ -257,6 +257,16 @@ def _apart_tops(
     )
     owner = np.argmin(dist[:, rows - r0, cols - c0], axis=0)
     return [np.flatnonzero(owner == j) for j in range(len(faces))]
+
+
+def components(mask: np.ndarray, connectivity: int = 8) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """``cv2.connectedComponentsWithStats`` with 16-bit labels, three times faster on a
+    full frame than 32-bit ones; 32-bit when a mask has more components than 16 bits
+    count (OpenCV refuses to overflow them)."""
+    try:
+        return cv2.connectedComponentsWithStats(mask, connectivity=connectivity, ltype=cv2.CV_16U)
+    except cv2.error:
+        return cv2.connectedComponentsWithStats(mask, connectivity=connectivity, ltype=cv2.CV_32S)
 
 
 def outline_points(mask: np.ndarray) -> np.ndarray | None:
@@ -317,7 +327,7 @@ def _flat_patch(
     mask[rows[near] - r0, cols[near] - c0] = 1
     # a 5x5 opening removes strips of a side's ramp that happen to lie at this height
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, labels, stats, _ = components(mask, 8)
     if n < 2:
         return None
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))

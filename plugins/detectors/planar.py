@@ -21,7 +21,7 @@ import numpy as np
 from mlmd.camera import pixel_on_plane, project
 from mlmd.model import SceneCapture
 
-from .geometry import Measurement, _to_plane, footprint, polygon_centroid
+from .geometry import Measurement, _to_plane, components, footprint, polygon_centroid
 
 
 def lift_homography(
@@ -62,7 +62,7 @@ def bright_top(mask: np.ndarray, crop: np.ndarray, fraction: float = 0.78) -> np
     top = ((intensity >= fraction * reference) & (mask > 0)).astype(np.uint8) * 255
     top = cv2.morphologyEx(top, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
     # keep the largest piece: stray bright pixels on a side are not the top
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(top, connectivity=8)
+    n, labels, stats, _ = components(top, 8)
     if n < 2:
         return mask
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
