@@ -354,7 +354,7 @@ def _colours(crop: np.ndarray, comp: np.ndarray, min_count: float) -> list[np.nd
     surfaces (a container and a hand, two containers), the centres of up to three colour
     clusters holding at least ``min_count`` pixels."""
     pixels = crop[comp]
-    colours = [np.median(pixels, axis=0)]
+    colours = [_median_last(np.ascontiguousarray(pixels.T))]
     step = max(1, len(pixels) // 3000)  # a sample is enough to find the colours
     sample = np.ascontiguousarray(pixels[::step], dtype=np.float32)
     if len(sample) < 30:
@@ -393,8 +393,9 @@ def _containers(
     off_table = table_chroma[y0:y1, x0:x1]
     found: list[_ContainerBlob] = []
     taken = np.zeros(comp.shape, bool)
+    power = np.einsum("...c,...c->...", crop, crop)  # the same for every colour tried
     for colour in _colours(crop, comp, 0.3 * area_px):
-        own = _own(crop, comp, colour, level, settings)
+        own = _own(crop, power, comp, colour, level, settings)
         if not own.any():
             continue
         # a container whose colour is off the table's (a black one on a green mat) does not
@@ -480,13 +481,19 @@ def _without_shadow(own: np.ndarray, ratio: np.ndarray) -> np.ndarray:
 
 
 def _own(
-    crop: np.ndarray, comp: np.ndarray, colour: np.ndarray, level: np.ndarray, settings: ColourSettings
+    crop: np.ndarray,
+    power: np.ndarray,
+    comp: np.ndarray,
+    colour: np.ndarray,
+    level: np.ndarray,
+    settings: ColourSettings,
 ) -> np.ndarray:
-    """The pixels of ``comp`` of a container's ``colour``."""
+    """The pixels of ``comp`` of a container's ``colour`` (``power``: each pixel's squared
+    colour norm)."""
     norm = max(float(np.linalg.norm(colour)), 1e-6)
     direction = colour / norm
     along = crop @ direction
-    off = np.sqrt((np.einsum("...c,...c->...", crop, crop) - along * along).clip(0))
+    off = np.sqrt((power - along * along).clip(0))
     # hue is judged relative to the pixel's own brightness, brightness relative to the
     # container's, but neither finer than the table's brightness: a black container's
     # colour is mostly noise, which must not make its pixels foreign
