@@ -117,14 +117,20 @@ def _one(
     """Classify and place one blob. A dragged object's top face is read two ways, by its
     brightness and by its silhouette's geometry, and the one closer to a catalogue shape
     wins: a shadow across the top (the demonstrator's hand) defeats the first, sides that
-    differ from the table too little in colour defeat the second."""
+    differ from the table too little in colour defeat the second. A blob with a ``core``
+    is read as that too."""
     if not templates:
         return None
-    readings = [_classified(blob, top, capture, image, z0, table_grey, templates, job) for top in _tops(blob)]
-    found = [r for r in readings if r is not None]
-    if not found:
+    views = [blob] if blob.core is None else [blob, dataclasses.replace(blob, mask=blob.core, core=None)]
+    readings = [
+        (reading, view)
+        for view in views
+        for top in _tops(view)
+        if (reading := _classified(view, top, capture, image, z0, table_grey, templates, job)) is not None
+    ]
+    if not readings:
         return None
-    match, m, features = min(found, key=lambda r: r[0].distances[r[0].class_name])
+    (match, m, features), view = min(readings, key=lambda r: r[0][0].distances[r[0][0].class_name])
     if match.score < job.min_score or match.distances[match.class_name] > job.max_distance:
         return None
     if blob.container and not _container_sized(features, match.class_name, templates):
@@ -133,7 +139,7 @@ def _one(
     if (category == Category.BASE) != blob.container:  # a container blob holds a container
         return None
     return geometry.detected_object(
-        m, match.class_name, category, match.score, capture, z0, job.geometry, _box(blob)
+        m, match.class_name, category, match.score, capture, z0, job.geometry, _box(view)
     )
 
 

@@ -62,12 +62,15 @@ class TableModel:
 class Blob:
     """One object candidate: its image mask (a crop at ``offset`` = (x, y)), whether it is
     a container (its filled outline) or a dragged object, and for a dragged object the
-    index of the container blob it lies in (``None`` on the table)."""
+    index of the container blob it lies in (``None`` on the table). ``core``, when set, is
+    another reading of the mask to try: without the merely lighter pixels beyond its
+    coloured ones (:func:`without_light_fringe`)."""
 
     mask: np.ndarray
     offset: tuple[int, int]
     container: bool
     inside: int | None = None
+    core: np.ndarray | None = None
 
     def box(self) -> tuple[int, int, int, int]:
         """(x1, y1, x2, y2) of the mask's pixels in the image, exclusive at the far side."""
@@ -182,7 +185,8 @@ def segment_colour(
     h, w = image.shape[:2]
     table = table_model(image)
     ratio, chroma = relative_to(image, table.direction, table.level)
-    col = (chroma > settings.chroma_min) | (ratio > settings.light_ratio)
+    coloured = chroma > settings.chroma_min
+    col = coloured | (ratio > settings.light_ratio)
     # containers are large: they are found on a coarser view, where a dark container on a
     # dark table in dim light is not broken up by sensor and compression noise
     sigma = settings.container_sigma
@@ -237,8 +241,32 @@ def segment_colour(
                 continue
             if _piece_touches_border(piece, offset, w, h):
                 continue
-            blobs.append(Blob(piece, offset, False, _container_under(piece, offset, containers)))
+            core = None
+            if len(pieces) == 1 and not inside[y : y + bh, x : x + bw].any():
+                core = without_light_fringe(piece, coloured[y : y + bh, x : x + bw])
+            blobs.append(Blob(piece, offset, False, _container_under(piece, offset, containers), core))
     return blobs, table
+
+
+#: of a part found by its colour, the merely lighter pixels this far (px) from its coloured
+#: ones are still its own (its lit edge)
+LIGHT_FRINGE_PX = 2
+
+
+def without_light_fringe(mask: np.ndarray, coloured: np.ndarray) -> np.ndarray | None:
+    """A table component found mostly by its colour (``coloured``: off the table's colour),
+    without what is only lighter than the table beyond its coloured pixels; None when that
+    leaves it as it is, or it is not mostly coloured. In dim light a streak of wood grain
+    is as much lighter than the smooth table model as a part, and joined to a grey part
+    beside it, it makes the part no catalogue shape; but a pale part on a dark table is
+    lighter over much of its face than it is coloured, so the detector reads both."""
+    own = (mask > 0) & coloured
+    if np.count_nonzero(own) < 0.5 * cv2.countNonZero(mask):
+        return None  # a light part on a table of its colour: lighter is all it is
+    size = 2 * LIGHT_FRINGE_PX + 1
+    near = cv2.dilate(own.astype(np.uint8), np.ones((size, size), np.uint8))
+    core = cv2.bitwise_and(mask, mask, mask=near)
+    return core if cv2.countNonZero(core) < cv2.countNonZero(mask) else None
 
 
 def split_at_edges(
@@ -422,11 +450,11 @@ def _outlines(piece: np.ndarray, ratio: np.ndarray, area_px: float) -> list[np.n
     """The filled outlines of the containers a piece of one colour holds: itself, or when
     it is too large for one, what is left without the shadows (a dark container joined by
     its own shadow, or two by theirs), each at least half a container's footprint."""
-    filled = _outline(piece)
+    filled = _outline(piece, area_px)
     outlines = [filled]
     if cv2.countNonZero(filled) > MAX_CONTAINER_AREA * area_px:
         body = _without_shadow(piece, ratio)
-        outlines = [_outline(p) for p in _pieces(body, area_px)]
+        outlines = [_outline(p, area_px) for p in _pieces(body, area_px)]
     return [o for o in outlines if cv2.countNonZero(o) >= 0.5 * area_px]
 
 
@@ -434,17 +462,20 @@ def _outlines(piece: np.ndarray, ratio: np.ndarray, area_px: float) -> list[np.n
 BAY_LIMIT = 0.25
 
 
-def _outline(piece: np.ndarray) -> np.ndarray:
+def _outline(piece: np.ndarray, area_px: float) -> np.ndarray:
     """A container's filled outline (uint8 0/255): its piece with the holes filled, and the
     bays closed that a shadow across its floor or fingers on its rim cut into it (an
-    object there would otherwise be outside the container); containers are convex."""
+    object there would otherwise be outside the container); containers are convex. A bay
+    may be deep (a shadow across a floor and the part on it) while the hull is still no
+    larger than one container (``area_px``, the smallest's footprint): it is closed too."""
     filled = fill_holes(piece.astype(np.uint8) * 255)
     points = outline_points(filled)
     if points is None:
         return filled
     hull = np.zeros_like(filled)
     cv2.fillConvexPoly(hull, cv2.convexHull(points), 255)
-    if cv2.countNonZero(hull) > (1 + BAY_LIMIT) * cv2.countNonZero(filled):
+    size = cv2.countNonZero(hull)
+    if size > (1 + BAY_LIMIT) * cv2.countNonZero(filled) and size > MAX_CONTAINER_AREA * area_px:
         return filled  # not one container with a bay: leave it to the size checks
     return hull
 

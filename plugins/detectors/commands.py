@@ -255,3 +255,11 @@ def register_all(register: Callable[..., None]) -> None:
         setup_bench,
         run_bench,
     )
+    from . import keyframe_bench
+
+    register(
+        ("bench", "keyframes"),
+        "the detector on demo key frames (no depth) against synthetic ground truth",
+        keyframe_bench.setup,
+        keyframe_bench.run,
+    )
