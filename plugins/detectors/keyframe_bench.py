@@ -197,8 +197,14 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(exc)
         return 2
+    import cv2
+
+    from mlmd.host import machine_facts
+
+    machine = machine_facts(opencv=cv2.__version__, numpy=np.__version__)
     summary = summarise(results)
     print(f"{len(folders)} demos, {len(results)} key frames, detector {cell.stages.detector.use!r}")
+    print(f"machine: {machine['cpu']}, {machine['cores']} cores, load {machine['load_average'][0]:.1f}")
     print(table(summary))
     wrong = [r for r in results if not r.hand and not r.right]
     if args.list:
@@ -210,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         report = {
             "jobs": [str(j) for j in args.jobs],
+            "detector": cell.stages.detector.use,
+            "machine": machine,
             "summary": summary,
             "frames": [asdict(r) for r in results],
         }
