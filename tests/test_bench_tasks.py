@@ -131,8 +131,17 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
         # only a failed job's state is kept to be read again (each is about 10 MB)
         kept = any(out.glob(f"runs/*/{method}/jobs/{method}-bright-t1-s0000"))
         assert kept == (not job_result["success"])
+    for method in ("vima", "mlm_n"):
+        whole, (job_result,) = data["overall"][method], data["jobs"][method]
+        assert whole["jobs"] == 1 and whole["success_rate"] == float(job_result["success"])
+        if job_result["state"] == "DONE":  # the whole job's time is that of its stages to PLAN
+            stages = ("AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN")
+            total = sum(job_result["stage_s"].get(s, 0.0) for s in stages)
+            assert whole["before_execution_ms"] == pytest.approx(1000.0 * total, abs=0.1)
+    assert data["meta"]["machine"]["cores"] >= 1
     text = (out / "bench_tasks.md").read_text()
     assert "| 1 simple manipulation |" in text and "(68%)" in text and "(96%)" in text
+    assert "## Every job of a method" in text
     assert "## Held for the operator" in text
     assert (out / "bench_tasks.png").stat().st_size > 1000
 

@@ -438,8 +438,11 @@ def run(args: argparse.Namespace) -> int:
         finally:
             for component in setup.components.values():
                 getattr(component, "deactivate", lambda: None)()
+    from mlmd.host import machine_facts
+
     summary = summarise(results, tasks, lightings)
     meta = {
+        "machine": machine_facts(),
         "jobs_per_task_and_lighting": args.jobs,
         "first_seed": args.seed,
         "cell": str(base),
@@ -464,11 +467,13 @@ def run(args: argparse.Namespace) -> int:
     }
     from .report import write_chart, write_markdown
 
+    whole = overall(results)
     chart = write_chart(summary, out / "bench_tasks.png")
-    report = write_markdown(summary, meta, out / "bench_tasks.md", chart)
+    report = write_markdown(summary, meta, out / "bench_tasks.md", chart, whole)
     payload = {
         "meta": meta,
         "summary": summary,
+        "overall": whole,
         "jobs": {m: [r.__dict__ for r in rs] for m, rs in results.items()},
     }
     if args.json is not None:
@@ -494,11 +499,6 @@ def summarise(results: Mapping[str, list[JobResult]], tasks: Sequence[int], ligh
                 if not mine:
                     continue
                 eids = [r.eid_m for r in mine if r.eid_m is not None]
-                before = [
-                    sum(r.stage_s.get(s, 0.0) for s in STAGES[:-1])
-                    for r in mine
-                    if r.state in ("done", "DONE")
-                ]
                 failures: dict[str, int] = {}
                 for r in mine:
                     if not r.success:
@@ -514,10 +514,32 @@ def summarise(results: Mapping[str, list[JobResult]], tasks: Sequence[int], ligh
                     "stage_ms": {
                         s: _median_ms([r.stage_s[s] for r in mine if s in r.stage_s]) for s in STAGES
                     },
-                    "before_execution_ms": _median_ms(before),
+                    "before_execution_ms": _median_ms(before_execution(mine)),
                     "failures": failures,
                     "template_reads": _read_rates(mine),
                 }
+    return out
+
+
+def before_execution(results: Sequence[JobResult]) -> list[float]:
+    """Seconds each done job took before EXECUTE: decode, classify, detect, prompt, plan."""
+    return [sum(r.stage_s.get(s, 0.0) for s in STAGES[:-1]) for r in results if r.state in ("done", "DONE")]
+
+
+def overall(results: Mapping[str, list[JobResult]]) -> dict:
+    """Per method, over every task and lighting: the success rate and the whole job's time
+    before execution (median and 90th percentile over the done jobs: the issue's 300 ms)."""
+    out = {}
+    for method, rs in results.items():
+        before = sorted(before_execution(rs))
+        out[method] = {
+            "jobs": len(rs),
+            "success_rate": sum(r.success for r in rs) / len(rs) if rs else 0.0,
+            "before_execution_ms": _median_ms(before),
+            "before_execution_p90_ms": round(1000.0 * before[int(0.9 * (len(before) - 1))], 1)
+            if before
+            else None,
+        }
     return out
 
 

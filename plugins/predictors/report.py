@@ -16,12 +16,20 @@ def _pct(value: float | None) -> str:
     return "-" if value is None else f"{100.0 * value:.0f}%"
 
 
+def _machine(facts: Mapping) -> str:
+    load = facts.get("load_average") or [None]
+    return f"{facts.get('cpu')}, {facts.get('cores')} cores, Python {facts.get('python')}, load {load[0]}"
+
+
 def _cells(summary: Mapping, method: str, lighting: str, task: int) -> Mapping | None:
     return summary.get(method, {}).get(lighting, {}).get(str(task))
 
 
-def write_markdown(summary: Mapping, meta: Mapping, path: Path, chart: Path | None) -> Path:
-    """Write the Markdown report: success per task, EID, stage times, failures, notes."""
+def write_markdown(
+    summary: Mapping, meta: Mapping, path: Path, chart: Path | None, whole: Mapping | None = None
+) -> Path:
+    """Write the Markdown report: success per task, EID, stage times, failures, notes;
+    ``whole``: each method's figures over every job (:func:`bench.overall`)."""
     methods = list(summary)
     lightings = sorted({lt for m in summary.values() for lt in m}, key=lambda s: s != "bright")
     tasks = sorted({int(t) for m in summary.values() for lt in m.values() for t in lt})
@@ -31,7 +39,8 @@ def write_markdown(summary: Mapping, meta: Mapping, path: Path, chart: Path | No
         f"{meta['jobs_per_task_and_lighting']} jobs per task and lighting (seeds from {meta['first_seed']}), "
         f"each a full pipeline from a synthetic demo video and RGB-D scene to execution in drake_sim; "
         "success judged by the synthetic ground truth. Wall time "
-        f"{meta['wall_s']} s. Command: `{meta['command']}`.",
+        f"{meta['wall_s']} s. Command: `{meta['command']}`."
+        + (f" Machine: {_machine(meta['machine'])}." if meta.get("machine") else ""),
         "",
     ]
     header = ["task"] + [f"{METHOD_NAMES[m]} {lt}" for m in methods for lt in lightings]
@@ -84,6 +93,15 @@ def write_markdown(summary: Mapping, meta: Mapping, path: Path, chart: Path | No
                 times = [("-" if c["stage_ms"].get(s) is None else f"{c['stage_ms'][s]:.0f}") for s in stages]
                 total = "-" if c["before_execution_ms"] is None else f"{c['before_execution_ms']:.0f}"
                 lines.append(f"| {METHOD_NAMES[m]} | {lt} | {task} | " + " | ".join(times) + f" | {total} |")
+    if whole:
+        lines += ["", "## Every job of a method: success and the whole job before execution", ""]
+        lines += ["| method | jobs | success | before execution, median (ms) | 90th percentile (ms) |"]
+        lines += ["|---|---|---|---|---|"]
+        for m, w in whole.items():
+            lines.append(
+                f"| {METHOD_NAMES[m]} | {w['jobs']} | {_pct(w['success_rate'])} | "
+                f"{w['before_execution_ms']} | {w['before_execution_p90_ms']} |"
+            )
     lines += _readings_table(summary, methods, lightings, tasks)
     lines += ["", "## Why jobs failed", ""]
     for m in methods:
