@@ -168,3 +168,13 @@ def test_robust_height_ignores_holes_and_outliers() -> None:
     heights[rng.random(heights.shape) < 0.1] = np.nan
     heights[10:12, 10:30] = 0.2  # flying pixels
     assert geometry.robust_height(mask, heights) == pytest.approx(0.025, abs=1e-6)
+
+
+def test_activation_computes_the_camera_maps_the_first_scene_needs() -> None:
+    geometry.camera_maps.cache_clear()
+    d = detector()
+    d.activate()
+    assert geometry.camera_maps.cache_info().currsize == 1
+    d.detect(draw_scene([Prism("square", 0.40, 0.05, 0.3)]))
+    info = geometry.camera_maps.cache_info()
+    assert info.currsize == 1 and info.hits >= 1  # the first scene found them computed

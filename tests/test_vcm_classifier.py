@@ -121,3 +121,16 @@ def test_plugin_registers_the_classifier_and_both_commands():
     assert "vcm" in plugins.components("classifier")
     paths = {c.path for c in plugins.commands()}
     assert {("train", "vcm"), ("bench", "vcm")} <= paths
+
+
+def test_activation_runs_the_network_before_the_first_job(run, tmp_path, monkeypatch):
+    # torch's first passes at a new input size are several times slower than the rest:
+    # they belong to the daemon's start, not to the first job
+    _, out = run
+    clf = VcmClassifier({"weights": str(out / "vcm.pt"), "threads": 1})
+    clips = []
+    real = clf.probabilities_of
+    monkeypatch.setattr(clf, "probabilities_of", lambda clip: clips.append(clip.shape) or real(clip))
+    clf.activate()
+    cfg = clf.loaded.config
+    assert clips == [(cfg.frames, cfg.image_size, cfg.image_size, 3)] * 2

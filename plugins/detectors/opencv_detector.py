@@ -86,6 +86,14 @@ class OpenCVDetector(Component):
                 f"the opencv detector needs a catalogue shape for every class: {exc.args[0]}",
             ) from None
 
+    def activate(self) -> None:
+        """Compute the camera's per-pixel rays on the table plane now: 0.5 s, which the
+        first job after a start would otherwise spend in DETECT (they are kept after)."""
+        camera = self.cell.camera
+        geometry.camera_maps(
+            camera.intrinsics.intrinsics(), camera.pose.pose(), float(self.cell.table.height)
+        )
+
     def _pixel(self) -> float:
         """What one image pixel spans (m) on a face 2 cm above the table, below the camera."""
         k = self.cell.camera.intrinsics.intrinsics()

@@ -30,6 +30,8 @@ from mlmd.config import ConfigError
 from mlmd.model import VIDEO_TYPES, Demo, JobRequest, TaskLabel, task_of_video_type
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "vcm.pt"
+#: passes on a blank clip at activation: after two, a pass takes its steady time
+WARM_UP_PASSES = 2
 #: test-time views by count: (quarter turns, mirrored) of each; the camera looks straight
 #: down, so every one of them is a demo the training augmentation could have made
 VIEWS = {
@@ -122,6 +124,18 @@ class VcmClassifier(Component):
 
         torch.set_num_threads(self.threads)
         self.loaded = load_weights(self.weights)
+
+    def activate(self) -> None:
+        """Run the network twice on a blank clip: torch's first passes at a new input size
+        take 0.8 and 0.3 s here (the CPU kernels are chosen and their memory laid out)
+        against 30-80 ms after, a cost the first job after a start would pay."""
+        if self.loaded is None:
+            self.configure()
+        assert self.loaded is not None
+        cfg = self.loaded.config
+        blank = np.zeros((cfg.frames, cfg.image_size, cfg.image_size, 3), np.uint8)
+        for _ in range(WARM_UP_PASSES):
+            self.probabilities_of(blank)
 
     def job_clip(self, demo: Demo) -> np.ndarray:
         """A job's clip from the demo as the core decodes it once for all stages
