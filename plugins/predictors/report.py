@@ -17,8 +17,8 @@ def _pct(value: float | None) -> str:
 
 
 def _machine(facts: Mapping) -> str:
-    load = facts.get("load_average") or [None]
-    return f"{facts.get('cpu')}, {facts.get('cores')} cores, Python {facts.get('python')}, load {load[0]}"
+    load = (facts.get("load_average") or [0.0])[0]
+    return f"{facts.get('cpu')}, {facts.get('cores')} cores, Python {facts.get('python')}, load {load:.2f}"
 
 
 def _cells(summary: Mapping, method: str, lighting: str, task: int) -> Mapping | None:
