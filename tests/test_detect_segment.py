@@ -25,6 +25,10 @@ def test_filled_holes_take_a_neighbours_height_never_a_mean() -> None:
     for look, want in (((200, 40, 30), 0.025), ((0, 0, 0), 0.0)):
         rgb[1, 1] = look
         assert geometry.fill_edge_holes(heights.copy(), rgb=rgb)[1, 1] == np.float32(want)
+    # neighbours equally like it in colour (a dim E and the table in its slots): the
+    # lowest surface, whichever comes first (the top face does, in the upper row)
+    rgb[:] = (20, 12, 24)
+    assert geometry.fill_edge_holes(heights.copy(), rgb=rgb)[1, 1] == np.float32(0.0)
     # too few valid neighbours: left missing rather than guessed
     sparse = np.full((3, 3), np.nan, np.float32)
     sparse[0, :] = 0.02
@@ -106,3 +110,19 @@ def test_touching_objects_of_one_height_are_told_apart_by_their_top_faces() -> N
     for prism in prisms:
         obj = match(scene, prism)
         assert math.hypot(obj.position[0] - prism.x, obj.position[1] - prism.y) < 0.002
+
+
+def test_a_letter_e_in_a_dim_scene_keeps_its_slots() -> None:
+    # the scene of a dim task-2 job (dim/task2/seed0034): the depth drops pixels in the E's
+    # 5 mm slots, and in dim light they are the colour of the E's top face as often as of
+    # the table below; filled from the top face, the E was read as an A
+    from mlmd_plugins.synthetic.job import make_job, render_scene
+
+    from mlmd.model import SceneCapture
+
+    cell = sim_cell()
+    job = make_job(2, 34, "dim", cell)
+    frame, depth = render_scene(job)
+    k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
+    scene = detector().detect(SceneCapture(frame.rgb, depth, k, pose))
+    assert sorted(o.class_name for o in scene.objects) == sorted(o.class_name for o in job.scene_objects)

@@ -98,7 +98,7 @@ _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1,
 def fill_edge_holes(heights: np.ndarray, min_valid: int = 4, rgb: np.ndarray | None = None) -> np.ndarray:
     """Fill missing pixels that have at least ``min_valid`` valid neighbours of 8 with the
     height of one of those (in place; returns ``heights``): the neighbour nearest in
-    colour when ``rgb`` is given, else the upper median.
+    colour when ``rgb`` is given (of equally near ones, the lowest), else the upper median.
 
     Stereo depth drops pixels on both sides of a depth edge. Such a pixel belongs to the
     surface it looks like, so the neighbour of its colour puts it back on its own side
@@ -128,7 +128,12 @@ def fill_edge_holes(heights: np.ndarray, min_valid: int = 4, rgb: np.ndarray | N
             ],
             axis=1,
         )
-        pick = np.argmin(np.where(valid, diff, np.iinfo(np.int64).max), axis=1)  # valid ones only
+        diff = np.where(valid, diff, np.iinfo(np.int16).max)  # valid ones only
+        # of neighbours equally near in colour, the lowest surface: in dim light the colours
+        # of a letter E and of the table in its narrow slots are often equal levels, and
+        # the first neighbour in order (its top face as often as not) closed the slots
+        nearest = diff == diff.min(axis=1, keepdims=True)
+        pick = np.argmin(np.where(nearest, neigh, np.inf), axis=1)
         heights[rows, cols] = neigh[np.arange(len(neigh)), pick]
         return heights
     neigh.sort(axis=1)  # NaNs sort to the end: the upper median is the middle valid one
