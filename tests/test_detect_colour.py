@@ -249,30 +249,63 @@ def test_black_containers_joined_by_their_shadows_are_found_apart(lighting: str)
         assert math.hypot(obj.position[0] - truth.x, obj.position[1] - truth.y) < 0.012
 
 
-def test_a_pale_part_against_a_white_container_wall_is_found_in_a_demo_pause() -> None:
-    # the second stop of a synthetic task-6 demo: a grey-lilac round lies in a corner of a
-    # white container, hardly off the floor's colour, only darker, like the shaded faces
-    # of the walls it touches; joined to them it was no object
-    from mlmd_plugins.synthetic.hand import hand_layers
+def _through_video(rgb: np.ndarray, folder: Path) -> np.ndarray:
+    """The frame as a demo video holds it: mp4v's chroma subsampling and quantisation."""
+    from mlmd_plugins.synthetic.job import write_video
+
+    path = folder / "frame.mp4"
+    write_video(path, [rgb, rgb], 15.0, (rgb.shape[1], rgb.shape[0]))
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while (read := cap.read())[0]:
+        frames.append(cv2.cvtColor(read[1], cv2.COLOR_BGR2RGB))
+    cap.release()
+    return frames[-1]
+
+
+def _demo_job(task: int, seed: int, lighting: str):
+    """A synthetic job of the simulated cell (its demo script and renderer)."""
     from mlmd_plugins.synthetic.job import make_job
 
     from tests.test_detect_scenes import sim_cell
 
-    cell = sim_cell()
-    job = make_job(6, 9, "bright", cell)
-    carry = [c for c in job.script.carries if c.pause is not None][1]
-    objects, hand = job.script.objects_at(carry.pause)
+    return make_job(task, seed, lighting, sim_cell())
+
+
+def _demo_frame(job, t: float | None = None, video: Path | None = None):
+    """The job's demo frame at time ``t`` (None: its last, the hand gone), rendered as the
+    demo video's is (and passed through an mp4v video in folder ``video``), as a depthless
+    capture, with the objects in it."""
+    from mlmd_plugins.synthetic.hand import hand_layers
+
+    from tests.test_detect_scenes import sim_cell
+
+    objects, hand = job.script.objects_at(job.script.duration if t is None else t)
     renderer = job.demo_renderer
-    layers = hand_layers(hand, job.script.demonstrator, renderer.look, float(renderer.camera.centre[2]))
-    frame = renderer.render(objects, layers)
+    height = float(renderer.camera.centre[2])
+    layers = hand_layers(hand, job.script.demonstrator, renderer.look, height) if hand is not None else []
+    rgb = renderer.render(objects, layers).rgb
+    if video is not None:
+        rgb = _through_video(rgb, video)
+    cell = sim_cell()
     k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
-    scene = detector().detect(SceneCapture(frame.rgb, np.zeros(frame.rgb.shape[:2], np.uint16), k, pose))
-    part = next(o for o in objects if o.id == carry.object_id)
-    found = _nearest(scene, part)
-    assert math.hypot(found.position[0] - part.x, found.position[1] - part.y) < 0.004
-    white = next(o for o in objects if o.class_name == "white_container")
-    found = _nearest(scene, white)
-    assert math.hypot(found.position[0] - white.x, found.position[1] - white.y) < 0.012
+    return SceneCapture(rgb, np.zeros(rgb.shape[:2], np.uint16), k, pose), objects
+
+
+def _assert_found_at(scene, truth, limit: float) -> None:
+    found = _nearest(scene, truth)
+    assert math.hypot(found.position[0] - truth.x, found.position[1] - truth.y) < limit
+
+
+def test_a_pale_part_against_a_white_container_wall_is_found_in_a_demo_pause() -> None:
+    # the second stop of a synthetic task-6 demo: a grey-lilac round lies in a corner of a
+    # white container, hardly off the floor's colour, only darker, like the shaded faces
+    # of the walls it touches; joined to them it was no object
+    job = _demo_job(6, 9, "bright")
+    carry = [c for c in job.script.carries if c.pause is not None][1]
+    capture, objects = _demo_frame(job, carry.pause)
+    scene = detector().detect(capture)
+    _assert_found_at(scene, next(o for o in objects if o.id == carry.object_id), 0.004)
 
 
 def test_a_black_container_a_quarter_darker_than_a_dark_table_is_found_without_depth() -> None:
@@ -300,51 +333,13 @@ def test_a_black_container_a_quarter_darker_than_a_dark_table_is_found_without_d
         assert math.hypot(obj.position[0] - truth.x, obj.position[1] - truth.y) < limit
 
 
-def _through_video(rgb: np.ndarray, folder: Path) -> np.ndarray:
-    """The frame as a demo video holds it: mp4v's chroma subsampling and quantisation."""
-    from mlmd_plugins.synthetic.job import write_video
-
-    path = folder / "frame.mp4"
-    write_video(path, [rgb, rgb], 15.0, (rgb.shape[1], rgb.shape[0]))
-    cap = cv2.VideoCapture(str(path))
-    frames = []
-    while (read := cap.read())[0]:
-        frames.append(cv2.cvtColor(read[1], cv2.COLOR_BGR2RGB))
-    cap.release()
-    return frames[-1]
-
-
-def _demo_frame(task: int, seed: int, lighting: str, t: float | None = None, video: Path | None = None):
-    """A synthetic job's demo frame at time ``t`` (None: its last, the hand gone), rendered
-    as the demo video's is (and passed through an mp4v video in folder ``video``), and the
-    objects in it."""
-    from mlmd_plugins.synthetic.hand import hand_layers
-    from mlmd_plugins.synthetic.job import make_job
-
-    from tests.test_detect_scenes import sim_cell
-
-    cell = sim_cell()
-    job = make_job(task, seed, lighting, cell)
-    objects, hand = job.script.objects_at(job.script.duration if t is None else t)
-    renderer = job.demo_renderer
-    height = float(renderer.camera.centre[2])
-    layers = hand_layers(hand, job.script.demonstrator, renderer.look, height) if hand is not None else []
-    rgb = renderer.render(objects, layers).rgb
-    if video is not None:
-        rgb = _through_video(rgb, video)
-    k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
-    return SceneCapture(rgb, np.zeros(rgb.shape[:2], np.uint16), k, pose), objects, job
-
-
 def test_a_grey_part_beside_a_light_streak_of_wood_grain_keeps_its_shape(tmp_path: Path) -> None:
     # the last frame of a dim task-2 demo (dim/task2/seed0044): a grey square on wood,
     # beside it a streak of grain 1.3 times as light as the smooth table model, as light as
     # a part; joined to it, the square was no catalogue shape and the demo lost it
-    capture, objects, _ = _demo_frame(2, 44, "dim", video=tmp_path)
+    capture, objects = _demo_frame(_demo_job(2, 44, "dim"), video=tmp_path)
     scene = detector().detect(capture)
-    square = next(o for o in objects if o.class_name == "square")
-    found = _nearest(scene, square)
-    assert math.hypot(found.position[0] - square.x, found.position[1] - square.y) < 0.004
+    _assert_found_at(scene, next(o for o in objects if o.class_name == "square"), 0.004)
 
 
 def test_a_part_in_a_white_container_half_in_the_arms_shadow_is_found_in_a_demo_pause(tmp_path: Path) -> None:
@@ -355,13 +350,9 @@ def test_a_part_in_a_white_container_half_in_the_arms_shadow_is_found_in_a_demo_
     # flower was outside every container and like the table. (The container itself, its
     # outline clipped by the shadow, is a square with a corner cut: its shape distance is
     # close to the limit of 60, under it in the video's frame, 61.8 in the bare render.)
-    _, _, job = _demo_frame(6, 27, "bright", 0.0)
+    job = _demo_job(6, 27, "bright")
     carry = next(c for c in job.script.carries if c.pause is not None)
-    capture, objects, _ = _demo_frame(6, 27, "bright", carry.pause, video=tmp_path)
+    capture, objects = _demo_frame(job, carry.pause, video=tmp_path)
     scene = detector().detect(capture)
-    part = next(o for o in objects if o.id == carry.object_id)
-    found = _nearest(scene, part)
-    assert math.hypot(found.position[0] - part.x, found.position[1] - part.y) < 0.004
-    white = next(o for o in objects if o.class_name == "white_container")
-    found = _nearest(scene, white)
-    assert math.hypot(found.position[0] - white.x, found.position[1] - white.y) < 0.012
+    _assert_found_at(scene, next(o for o in objects if o.id == carry.object_id), 0.004)
+    _assert_found_at(scene, next(o for o in objects if o.class_name == "white_container"), 0.012)
