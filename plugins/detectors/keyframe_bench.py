@@ -27,6 +27,8 @@ import numpy as np
 
 #: a detection this close (m, on the table) to a true object is that object
 MATCH_M = 0.025
+#: a progress line after this many demos
+PROGRESS_EVERY = 50
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,7 @@ def setup(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cell", type=Path, default=None, help="cell config (default: the simulated cell)")
     parser.add_argument("--limit", type=int, default=None, help="only the first N job folders")
     parser.add_argument("--json", type=Path, default=None, help="write the summary and every frame here")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.add_argument(
         "--list", action="store_true", help="print every frame without the hand that is not right"
     )
@@ -193,7 +196,11 @@ def run(args: argparse.Namespace) -> int:
             getattr(detector, "activate", lambda: None)()
             k, pose = cell.camera.intrinsics.intrinsics(), cell.camera.pose.pose()
             warm_up(detector, k, pose)
-            results = [r for folder in folders for r in bench_job(folder, detector, k, pose)]
+            results = []
+            for n, folder in enumerate(folders, start=1):
+                results += bench_job(folder, detector, k, pose)
+                if not args.quiet and (n % PROGRESS_EVERY == 0 or n == len(folders)):
+                    print(f"{n}/{len(folders)} demos, {len(results)} key frames", flush=True)
     except ConfigError as exc:
         print(exc)
         return 2
