@@ -356,3 +356,14 @@ def test_a_part_in_a_white_container_half_in_the_arms_shadow_is_found_in_a_demo_
     scene = detector().detect(capture)
     _assert_found_at(scene, next(o for o in objects if o.id == carry.object_id), 0.004)
     _assert_found_at(scene, next(o for o in objects if o.class_name == "white_container"), 0.012)
+
+
+@pytest.mark.parametrize(("task", "seed"), [(6, 29), (2, 15)])
+def test_a_dim_hexagon_in_a_demo_frame_is_no_flower(task: int, seed: int, tmp_path: Path) -> None:
+    # the first frames of dim demos (dim/task6/seed0029: in a black container; dim/task2/
+    # seed0015: green on a green mat): blurred and compressed, the hexagon's corners round
+    # off; against the sharp catalogue polygon it read as a flower, against the polygon as
+    # the camera samples it (its pixel lattice, a ragged edge), as a hexagon
+    capture, objects = _demo_frame(_demo_job(task, seed, "dim"), 0.0, video=tmp_path)
+    scene = detector().detect(capture)
+    _assert_found_at(scene, next(o for o in objects if o.class_name == "hexagon"), 0.004)

@@ -101,6 +101,11 @@ def test_pick_in_order_reads_its_stops_though_the_hand_hides_a_container_or_misl
     obj, stops = PickInOrderRestore().stops(observed, _scene())  # a scene that shows nothing adds nothing
     assert obj.class_name == part
     assert stops == [first, second]
+    # the hand at the image's edge passes for a part of its class, listed first: the stop
+    # is the one a container holds (dim/task6/seed0035)
+    phantom = _key(KeyFrameKind.PAUSE, home, second, _obj(part, 0.66, -0.26), _obj(part, 0.30, -0.10))
+    haunted = ObservedDemo(None, (start, phantom, at_second, end))  # type: ignore[arg-type]
+    assert PickInOrderRestore().stops(haunted, _scene())[1] == [first, second]
     # two dragged objects in a frame, neither of the part's class: that stop is not read
     crowded = _key(
         KeyFrameKind.PAUSE, home, first, second, _obj("letter_g", 0.50, -0.10), _obj("round", 0.2, 0)

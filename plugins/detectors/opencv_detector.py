@@ -75,9 +75,13 @@ class OpenCVDetector(Component):
         source = self.cell.source or "cell config"
         try:
             classes = tuple(self.cell.classes)
+            # both as the camera samples a face (its pixel lattice, a ragged edge): in a demo
+            # frame, blurred, a hexagon's corners round off, and against sharp polygons it
+            # read as a round or a flower (of the 600 bench demos' key frames without the
+            # hand: 43 -> 38 objects wrong or missed)
             self.templates = build_templates(classes, self.geometry.shape_resolution, pixel=self._pixel())
             self.colour_templates = build_templates(
-                classes, self.geometry.shape_resolution, filled_containers=True
+                classes, self.geometry.shape_resolution, filled_containers=True, pixel=self._pixel()
             )
         except KeyError as exc:
             raise ConfigError(

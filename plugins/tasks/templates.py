@@ -332,8 +332,8 @@ class PickInOrderRestore(TaskTemplate):
         home = container_holding(obj, containers)
         stops: list[DetectedObject] = []
         for frame in (*observed.pauses(), observed.end):
-            seen = self._dragged_in(frame.objects, obj.class_name)
-            holder = container_holding(seen, containers) if seen is not None else None
+            held = (container_holding(o, containers) for o in self._dragged_in(frame.objects, obj.class_name))
+            holder = next((h for h in held if h is not None), None)
             if holder is None or (stops and float(np.linalg.norm(xy(holder) - xy(stops[-1]))) < SAME_PLACE_M):
                 continue
             if home is not None and not stops and float(np.linalg.norm(xy(holder) - xy(home))) < SAME_PLACE_M:
@@ -349,14 +349,14 @@ class PickInOrderRestore(TaskTemplate):
         return obj, stops[:2]
 
     @staticmethod
-    def _dragged_in(objects: Sequence[DetectedObject], class_name: str) -> DetectedObject | None:
-        """The dragged object in a key frame: of its class, or the only dragged object seen
-        (under the hand's shadow its outline can read as a neighbouring class)."""
+    def _dragged_in(objects: Sequence[DetectedObject], class_name: str) -> list[DetectedObject]:
+        """What may be the dragged object in a key frame: those of its class (the stop is the
+        one a container holds: the hand in view can pass for a part of its class), or the
+        only dragged object seen (under the hand's shadow its outline can read as a
+        neighbouring class)."""
         dragged = [o for o in objects if o.category == Category.DRAGGED]
         same = [o for o in dragged if o.class_name == class_name]
-        if same:
-            return same[0]
-        return dragged[0] if len(dragged) == 1 else None
+        return same or (dragged if len(dragged) == 1 else [])
 
     def fill(self, observed: ObservedDemo, scene: DetectedScene, job: JobRequest) -> Prompt:
         obj, (first, second) = self.stops(observed, scene)
