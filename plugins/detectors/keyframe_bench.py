@@ -61,17 +61,16 @@ def score(
     missed: list[str] = []
     wrong: list[tuple[str, str]] = []
     for cls, xy in truth:
-        near = sorted(
-            (float(np.linalg.norm(f_xy - xy)), j)
-            for j, (_, f_xy) in enumerate(found)
-            if j not in used and float(np.linalg.norm(f_xy - xy)) < radius
+        distances = (
+            (float(np.linalg.norm(f_xy - xy)), j) for j, (_, f_xy) in enumerate(found) if j not in used
         )
-        same = [j for _, j in near if found[j][0] == cls]
+        near = [j for d, j in sorted(distances) if d < radius]
+        same = [j for j in near if found[j][0] == cls]
         if same:
             used.add(same[0])
         elif near:
-            used.add(near[0][1])
-            wrong.append((cls, found[near[0][1]][0]))
+            used.add(near[0])
+            wrong.append((cls, found[near[0]][0]))
         else:
             missed.append(cls)
     extra = tuple(found[j][0] for j in range(len(found)) if j not in used)

@@ -74,15 +74,13 @@ class OpenCVDetector(Component):
 
         source = self.cell.source or "cell config"
         try:
-            classes = tuple(self.cell.classes)
+            classes, res, pixel = tuple(self.cell.classes), self.geometry.shape_resolution, self._pixel()
             # both as the camera samples a face (its pixel lattice, a ragged edge): in a demo
             # frame, blurred, a hexagon's corners round off, and against sharp polygons it
             # read as a round or a flower (of the 600 bench demos' key frames without the
             # hand: 43 -> 38 objects wrong or missed)
-            self.templates = build_templates(classes, self.geometry.shape_resolution, pixel=self._pixel())
-            self.colour_templates = build_templates(
-                classes, self.geometry.shape_resolution, filled_containers=True, pixel=self._pixel()
-            )
+            self.templates = build_templates(classes, res, pixel=pixel)
+            self.colour_templates = build_templates(classes, res, filled_containers=True, pixel=pixel)
         except KeyError as exc:
             raise ConfigError(
                 source,

@@ -531,14 +531,13 @@ def overall(results: Mapping[str, list[JobResult]]) -> dict:
     before execution (median and 90th percentile over the done jobs: the issue's 300 ms)."""
     out = {}
     for method, rs in results.items():
-        before = sorted(before_execution(rs))
+        before = before_execution(rs)
+        p90 = float(np.percentile(before, 90, method="lower")) if before else None
         out[method] = {
             "jobs": len(rs),
             "success_rate": sum(r.success for r in rs) / len(rs) if rs else 0.0,
             "before_execution_ms": _median_ms(before),
-            "before_execution_p90_ms": round(1000.0 * before[int(0.9 * (len(before) - 1))], 1)
-            if before
-            else None,
+            "before_execution_p90_ms": None if p90 is None else round(1000.0 * p90, 1),
         }
     return out
 
