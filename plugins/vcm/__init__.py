@@ -48,6 +48,12 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--warmup-epochs", type=int, default=3)
     parser.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement")
+    parser.add_argument(
+        "--average-decay",
+        type=float,
+        default=0.0,
+        help="validate and export a moving average of the weights (0.99: about the last 100 steps; 0: off)",
+    )
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument(
         "--size", type=int, default=112, help="letterboxed frame side (a multiple of --patch)"
@@ -131,6 +137,7 @@ def settings_from_args(args: argparse.Namespace):
         threads=args.threads,
         normalisation=args.normalisation,
         augment=PHOTOMETRIC[args.photometric],
+        average_decay=args.average_decay,
     )
 
 
