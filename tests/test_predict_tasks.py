@@ -300,3 +300,49 @@ def test_a_scene_without_the_prompted_object_is_refused() -> None:
     kept = tuple(o for o in case.scene.objects if o.class_name != dragged.class_name)
     with pytest.raises(StageError, match=f"no {dragged.class_name}"):
         grounded().predict(case.prompt, replace(case.scene, objects=kept), case.observed)
+
+
+def test_free_spot_is_the_nearest_grid_point_that_fits_however_far_it_lies() -> None:
+    from mlmd_plugins.predictors.geometry import (
+        FREE_X,
+        FREE_Y,
+        GRID_M,
+        TABLE_CLEARANCE_M,
+        Footprint,
+        free_spot,
+        grid_points,
+        hulls_overlap,
+    )
+
+    xs, ys = np.arange(0.25, 0.3, GRID_M), np.arange(-0.1, 0.0, GRID_M)
+    assert grid_points(xs, ys).tolist() == [[x, y] for x in xs for y in ys]
+    part = make_case(2, 4, moved=False).scene.objects[0]
+    hull = Footprint.of(part).placed(0.0, 0.0, 0.3)
+    (x0, x1), (y0, y1) = FREE_X, FREE_Y
+    grid = grid_points(np.arange(x0, x1 + 1e-9, GRID_M), np.arange(y0, y1 + 1e-9, GRID_M))
+
+    def brute(near, blocked):
+        """Every grid point tested, the nearest that fits."""
+        best = None
+        for x, y in grid:
+            h = hull + np.array([x, y])
+            (lx, ly), (hx, hy) = h.min(axis=0), h.max(axis=0)
+            inside = lx >= x0 and hx <= x1 and ly >= y0 and hy <= y1
+            if inside and not any(hulls_overlap(h, b, TABLE_CLEARANCE_M) for b in blocked):
+                d = math.hypot(x - near[0], y - near[1])
+                if best is None or d < best[0] - 1e-12:
+                    best = (d, (float(x), float(y)))
+        return None if best is None else best[1]
+
+    rng = np.random.default_rng(3)
+    square = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)
+    # a wide block on the spot asked for: the nearest free spot is hundreds of points away
+    cases = [((0.4, 0.0), [square * 0.06 + (0.4, 0.0)])]
+    for _ in range(4):
+        blocked = [square * rng.uniform(0.01, 0.04) + rng.uniform((x0, y0), (x1, y1)) for _ in range(5)]
+        cases.append((tuple(rng.uniform((x0, y0), (x1, y1))), blocked))
+    for near, blocked in cases:
+        assert free_spot(part, near, 0.3, blocked) == pytest.approx(brute(near, blocked), abs=1e-9)
+    # the whole table blocked: no spot
+    everything = [np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])]
+    assert free_spot(part, (0.4, 0.0), 0.3, everything) is None

@@ -39,7 +39,7 @@ FREE_Y = (-0.25, 0.25)
 GRID_M = 0.005
 #: the finer grid container slots are searched on (m): parts fit there with millimetres to spare
 SLOT_GRID_M = 0.002
-#: container slots: grid points tested at once (a slot is usually among the first)
+#: grid points tested at once, in order, by a slot or free-spot search (a fit is usually among the first)
 FIT_BLOCK = 64
 
 
@@ -188,7 +188,7 @@ def container_slots(
     steps = [
         np.arange(-np.floor(r / SLOT_GRID_M), np.floor(r / SLOT_GRID_M) + 1) * SLOT_GRID_M for r in reach
     ]
-    grid = np.array([(u, v) for u in steps[0] for v in steps[1]])
+    grid = grid_points(steps[0], steps[1])
     world = grid @ to_local + centre  # container frame -> base
     placed: list[np.ndarray] = list(obstacles)
     centres: list[np.ndarray] = [h.mean(axis=0) for h in obstacles]
@@ -250,16 +250,27 @@ def free_spot(
     region: tuple[tuple[float, float], tuple[float, float]] = (FREE_X, FREE_Y),
 ) -> tuple[float, float] | None:
     """The free table spot for ``part`` (at ``yaw``) nearest to ``near``: its footprint
-    inside ``region`` and ``TABLE_CLEARANCE_M`` clear of every hull in ``blocked``."""
+    inside ``region`` and ``TABLE_CLEARANCE_M`` clear of every hull in ``blocked``.
+
+    Grid points are tried nearest first, a block at a time, like a container's slots:
+    the spot is usually among the first few of the table's 6000."""
     foot = Footprint.of(part)
     (x0, x1), (y0, y1) = region
-    xs, ys = np.arange(x0, x1 + 1e-9, GRID_M), np.arange(y0, y1 + 1e-9, GRID_M)
-    grid = np.array([(x, y) for x in xs for y in ys])
+    grid = grid_points(np.arange(x0, x1 + 1e-9, GRID_M), np.arange(y0, y1 + 1e-9, GRID_M))
     order = np.argsort(np.linalg.norm(grid - np.asarray(near[:2]), axis=1), kind="stable")
     hull = foot.placed(0.0, 0.0, yaw)
-    lo, hi = grid + hull.min(axis=0), grid + hull.max(axis=0)
-    fits = (lo[:, 0] >= x0) & (hi[:, 0] <= x1) & (lo[:, 1] >= y0) & (hi[:, 1] <= y1)
-    for b in blocked:
-        fits &= ~overlaps_at(hull, grid, b, TABLE_CLEARANCE_M)
-    free = order[fits[order]]
-    return (float(grid[free[0], 0]), float(grid[free[0], 1])) if len(free) else None
+    for start in range(0, len(order), FIT_BLOCK):
+        points = grid[order[start : start + FIT_BLOCK]]
+        lo, hi = points + hull.min(axis=0), points + hull.max(axis=0)
+        fits = (lo[:, 0] >= x0) & (hi[:, 0] <= x1) & (lo[:, 1] >= y0) & (hi[:, 1] <= y1)
+        for b in blocked:
+            fits &= ~overlaps_at(hull, points, b, TABLE_CLEARANCE_M)
+        hit = np.flatnonzero(fits)
+        if hit.size:
+            return float(points[hit[0], 0]), float(points[hit[0], 1])
+    return None
+
+
+def grid_points(us: np.ndarray, vs: np.ndarray) -> np.ndarray:
+    """(len(us) * len(vs), 2) every (u, v), u-major: ``[(u, v) for u in us for v in vs]``."""
+    return np.stack(np.meshgrid(us, vs, indexing="ij"), axis=-1).reshape(-1, 2)
