@@ -6,8 +6,8 @@ import json
 
 import pytest
 from mlmd_plugins.vcm import training_items
-from mlmd_plugins.vcm.classifier import VIEWS, VcmClassifier, view
-from mlmd_plugins.vcm.model import VcmConfig
+from mlmd_plugins.vcm.classifier import VIEWS, VcmClassifier, native_bfloat16, resolved_precision, view
+from mlmd_plugins.vcm.model import Bfloat16Stem, VcmConfig
 from mlmd_plugins.vcm.ship import manifest_path, sha256, ship
 from mlmd_plugins.vcm.toy import write_toy_dataset
 from mlmd_plugins.vcm.train import TrainSettings, train
@@ -80,6 +80,37 @@ def test_test_time_views_average_the_turned_and_mirrored_clip(run):
     assert sum(p4.values()) == pytest.approx(1.0)
     with pytest.raises(ConfigError, match="views"):
         VcmClassifier({"views": 3})
+
+
+def test_a_bfloat16_stem_gives_the_float32_probabilities_within_its_rounding(run):
+    import numpy as np
+
+    _, out = run
+    clip = np.random.default_rng(1).integers(0, 255, (4, 32, 32, 3), dtype=np.uint8)
+    exact = VcmClassifier({"weights": str(out / "vcm.pt"), "precision": "float32"})
+    exact.configure()
+    low = VcmClassifier({"weights": str(out / "vcm.pt"), "precision": "bfloat16"})
+    low.configure()
+    assert isinstance(low.loaded.model.patch_embed, Bfloat16Stem)
+    assert not isinstance(exact.loaded.model.patch_embed, Bfloat16Stem)
+    p, q = exact.probabilities_of(clip), low.probabilities_of(clip)
+    assert sum(q.values()) == pytest.approx(1.0)
+    for vt in VIDEO_TYPES:
+        assert q[vt] == pytest.approx(p[vt], abs=0.02)
+    assert any(q[vt] != p[vt] for vt in VIDEO_TYPES)  # it did run in another precision
+
+
+def test_auto_precision_is_bfloat16_only_where_the_cpu_computes_it(tmp_path):
+    amx = tmp_path / "amx"
+    amx.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx512f amx_bf16 amx_tile\n")
+    zen3 = tmp_path / "zen3"
+    zen3.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2\n")
+    assert native_bfloat16(amx) and not native_bfloat16(zen3)
+    assert not native_bfloat16(tmp_path / "absent")
+    assert resolved_precision("auto") == ("bfloat16" if native_bfloat16() else "float32")
+    assert resolved_precision("float32") == "float32"
+    with pytest.raises(ConfigError, match="precision"):
+        VcmClassifier({"precision": "half"})
 
 
 def test_bad_settings_and_files_name_the_key(run, tmp_path):

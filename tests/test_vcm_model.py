@@ -127,6 +127,9 @@ def test_ends_channels_are_differences_to_the_first_and_last_frame():
     assert torch.allclose(x[:, 1, 6:9], video[:, 1] - video[:, -1])  # what is still to move
     both = with_motion(video, "both")
     assert both.shape[2] == 12 and torch.allclose(both[:, 2, 3:6], video[:, 2] - video[:, 1])
+    assert torch.equal(both[:, 0, 3:6], torch.zeros_like(video[:, 0]))  # no frame before the first
+    assert torch.equal(both[:, :, 6:], x[:, :, 3:])  # then the ends, as "ends" has them
+    assert torch.equal(both[:, :, :3], video)
     assert VcmConfig(motion="both").in_channels == 12
 
 

@@ -41,6 +41,12 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
         "--views", type=int, choices=(1, 2, 4, 8), default=1, help="test-time views (classifier 'views')"
     )
     parser.add_argument(
+        "--precision",
+        choices=("auto", "float32", "bfloat16"),
+        default="auto",
+        help="the classifier's stem precision (classifier 'precision'; auto: bfloat16 where native)",
+    )
+    parser.add_argument(
         "--latency-video", type=Path, default=None, help="default: the test video nearest 5 s"
     )
     parser.add_argument(
@@ -177,7 +183,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from mlmd.components import StageError
 
     from . import training_items
-    from .classifier import VcmClassifier
+    from .classifier import VcmClassifier, resolved_precision
     from .dataset import scan
     from .model import TimeSformer, count_flops, count_parameters
     from .ship import sha256
@@ -193,6 +199,7 @@ def run_bench(args: argparse.Namespace) -> int:
             "machine": machine(),
             "threads": args.threads,
             "views": args.views,
+            "precision": resolved_precision(args.precision),
             "test_set": {"root": str(args.test), "videos": len(test_items)},
             "paper": PAPER,
             "regimes": {},
@@ -217,7 +224,14 @@ def run_bench(args: argparse.Namespace) -> int:
                     k: metrics[k] for k in ("data", "epochs_run", "best_epoch", "stopped_by")
                 }
                 entry["training"]["validation_accuracy"] = metrics.get("validation", {}).get("accuracy")
-            clf = VcmClassifier({"weights": str(weights), "threads": args.threads, "views": args.views})
+            clf = VcmClassifier(
+                {
+                    "weights": str(weights),
+                    "threads": args.threads,
+                    "views": args.views,
+                    "precision": args.precision,
+                }
+            )
             clf.configure()
             entry["weights"] = str(weights)
             entry["weights_sha256"] = sha256(weights)
@@ -248,7 +262,11 @@ def format_report(report: dict) -> str:
     """The report as a few readable lines."""
     mach = report["machine"]
     views = report.get("views", 1)
-    lines = [f"machine: {mach['cpu']}, {mach['cores']} cores, {report['threads']} threads, {views} view(s)"]
+    precision = report.get("precision", "float32")
+    lines = [
+        f"machine: {mach['cpu']}, {mach['cores']} cores, {report['threads']} threads, {views} view(s), "
+        f"{precision} stem"
+    ]
     lines.append(f"test set: {report['test_set']['videos']} videos in {report['test_set']['root']}")
     for r, e in report["regimes"].items():
         t = e["test"]

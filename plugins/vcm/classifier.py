@@ -6,6 +6,11 @@ Settings (cell config ``stages.classifier.settings``):
 * ``views``: test-time views averaged (1, 2, 4 or 8: the clip, then turned by half and
   quarter turns, then mirrored; training saw all eight); default 1. Each view is one more
   clip through the network, batched together
+* ``precision``: ``auto`` (default), ``float32`` or ``bfloat16``: the convolutional stem,
+  two thirds of the network's time, in bfloat16 (see ``model.Bfloat16Stem``: 36 -> 22 ms a
+  clip here). ``auto`` takes bfloat16 where the CPU computes it natively (AMX or
+  AVX512-BF16 in ``/proc/cpuinfo``), float32 elsewhere: emulated, it is slower. The
+  probabilities move by bfloat16's rounding, so ``mlmd bench vcm --precision`` measures both
 * ``threads``: torch intra-op threads (default 2, as the learned detector: the shipped
   224 px model takes 28 ms on two threads and 50 ms on one, and nothing else runs while a
   job classifies. Set 1 on a machine that other work keeps busy: two threads stall when
@@ -30,6 +35,9 @@ from mlmd.config import ConfigError
 from mlmd.model import VIDEO_TYPES, Demo, JobRequest, TaskLabel, task_of_video_type
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "vcm.pt"
+PRECISIONS = ("auto", "float32", "bfloat16")
+#: /proc/cpuinfo flags of CPUs that compute bfloat16 natively
+NATIVE_BFLOAT16_FLAGS = ("amx_bf16", "avx512_bf16")
 #: passes on a blank clip at activation: after two, a pass takes its steady time
 WARM_UP_PASSES = 2
 #: test-time views by count: (quarter turns, mirrored) of each; the camera looks straight
@@ -93,6 +101,24 @@ def load_weights(path: Path) -> LoadedModel:
     )
 
 
+def native_bfloat16(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
+    """Whether this machine's CPU computes bfloat16 natively (no cpuinfo: it does not)."""
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return False
+    lines = [line for line in text.splitlines() if line.startswith("flags")]
+    flags = lines[0].split(":", 1)[1].split() if lines else []
+    return any(flag in flags for flag in NATIVE_BFLOAT16_FLAGS)
+
+
+def resolved_precision(precision: str) -> str:
+    """``auto`` made ``bfloat16`` or ``float32`` for this machine; the others as given."""
+    if precision != "auto":
+        return precision
+    return "bfloat16" if native_bfloat16() else "float32"
+
+
 class VcmClassifier(Component):
     """TimeSformer demo classifier (the paper's VCM)."""
 
@@ -108,22 +134,35 @@ class VcmClassifier(Component):
             raise ConfigError(
                 None, "stages.classifier.settings.views", f"expected one of {sorted(VIEWS)}, got {views!r}"
             )
-        unknown = set(settings) - {"weights", "threads", "views"}
+        precision = settings.get("precision", "auto")
+        if precision not in PRECISIONS:
+            raise ConfigError(
+                None,
+                "stages.classifier.settings.precision",
+                f"expected one of {', '.join(PRECISIONS)}, got {precision!r}",
+            )
+        unknown = set(settings) - {"weights", "threads", "views", "precision"}
         if unknown:
             raise ConfigError(
                 None,
                 "stages.classifier.settings",
-                f"unknown settings {sorted(unknown)}; expected weights, threads, views",
+                f"unknown settings {sorted(unknown)}; expected weights, threads, views, precision",
             )
         self.threads = threads
         self.views = views
+        self.precision = resolved_precision(str(precision))
         self.loaded: LoadedModel | None = None
 
     def configure(self) -> None:
         import torch
 
+        from .model import Bfloat16Stem
+
         torch.set_num_threads(self.threads)
-        self.loaded = load_weights(self.weights)
+        loaded = load_weights(self.weights)
+        if self.precision == "bfloat16":
+            loaded.model.patch_embed = Bfloat16Stem(loaded.model.patch_embed).eval()
+        self.loaded = loaded
 
     def activate(self) -> None:
         """Run the network twice on a blank clip: torch's first passes at a new input size
