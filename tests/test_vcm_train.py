@@ -214,6 +214,18 @@ def test_a_run_saved_before_a_setting_existed_finishes_as_that_settings_default(
         train(tr, val, other, out, progress=False, log=lambda s: None, finish=True)
 
 
+def test_a_bfloat16_run_learns_and_exports_float32_weights(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    settings = TrainSettings(model=TINY, epochs=6, batch_size=8, lr=2e-3, precision="bfloat16")
+    metrics = train(tr, val, settings, tmp_path / "run", progress=False, log=lambda s: None)
+    losses = [h["train_loss"] for h in metrics["history"]]
+    assert losses[-1] < losses[0]
+    exported = torch.load(tmp_path / "run" / "vcm.pt", weights_only=True)["state_dict"]
+    assert all(v.dtype != torch.bfloat16 for v in exported.values())
+    with pytest.raises(ValueError, match="precision"):
+        train(tr, val, dataclasses.replace(settings, precision="half"), tmp_path / "x", progress=False)
+
+
 def test_weight_average_follows_the_trained_weights_and_ramps_up_its_decay():
     model = TimeSformer(TINY)
     average = WeightAverage(model, decay=0.99)
@@ -307,7 +319,10 @@ def test_every_model_option_of_the_command_reaches_the_settings():
         )
     )
     assert (s.model.stem, s.model.pool, s.stem_lr_scale) == ("cnn", "cls+mean", 4.0)
-    assert settings_from_args(parser.parse_args([*argv[:3], "--average-decay", "0.99"])).average_decay == 0.99
+    averaged = settings_from_args(parser.parse_args([*argv[:3], "--average-decay", "0.99"]))
+    assert averaged.average_decay == 0.99
+    low = settings_from_args(parser.parse_args([*argv[:3], "--precision", "bfloat16"]))
+    assert low.precision == "bfloat16"
     assert s.augment.exposure[0] > TrainSettings().augment.exposure[0]  # milder dimming
     defaults = settings_from_args(parser.parse_args(["data", "--out", "o"]))
     assert defaults == TrainSettings()  # the command's defaults are the library's

@@ -54,6 +54,12 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="validate and export a moving average of the weights (0.99: about the last 100 steps; 0: off)",
     )
+    parser.add_argument(
+        "--precision",
+        choices=("float32", "bfloat16"),
+        default="float32",
+        help="bfloat16: train under bfloat16 autocast (1.5x as fast where the CPU has it natively)",
+    )
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument(
         "--size", type=int, default=112, help="letterboxed frame side (a multiple of --patch)"
@@ -138,6 +144,7 @@ def settings_from_args(args: argparse.Namespace):
         normalisation=args.normalisation,
         augment=PHOTOMETRIC[args.photometric],
         average_decay=args.average_decay,
+        precision=args.precision,
     )
 
 

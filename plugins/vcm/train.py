@@ -57,6 +57,7 @@ WEIGHTS_FORMAT = 1
 #: demos whose true type got under 5 % (54 against 27 at T = 1) and raised the NLL from
 #: 0.84 to 1.22.
 MIN_CALIBRATION_VIDEOS = 25
+TRAIN_PRECISIONS = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,10 @@ class TrainSettings:
     #: 0: validate and export the trained weights themselves; else the weight of the old
     #: average at each step (0.99: about the last 100 steps)
     average_decay: float = 0.0
+    #: ``bfloat16``: the training passes under bfloat16 autocast (weights and optimiser in
+    #: float32), 1.5 times as fast on a CPU with native bfloat16 (a 224 px batch of 8 on
+    #: one thread: 1.3 s a step against 2.0); validation and export stay float32
+    precision: str = "float32"
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -255,6 +260,9 @@ def train(
     from that checkpoint. ``finish`` ends a stopped run where it is instead: no more
     epochs, its best checkpoint calibrated and exported. ``max_steps`` stops early (tests).
     """
+    if settings.precision not in TRAIN_PRECISIONS:
+        expected = ", ".join(TRAIN_PRECISIONS)
+        raise ValueError(f"precision (--precision): expected one of {expected}, got {settings.precision!r}")
     if not 0.0 <= settings.average_decay < 1.0:
         decay = settings.average_decay
         raise ValueError(f"average_decay (--average-decay): expected 0 <= x < 1, got {decay}")
@@ -342,7 +350,9 @@ def train(
                 g["lr"] = settings.lr * g["lr_scale"] * lr_factor(state["step"], total_steps, warmup)
             idx = order[b * settings.batch_size : (b + 1) * settings.batch_size]
             x, y = train_clips.batch(idx, cfg, settings.normalisation, rng, settings.augment)
-            loss = F.cross_entropy(model(x), y, label_smoothing=settings.label_smoothing)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=settings.precision == "bfloat16"):
+                logits = model(x)
+            loss = F.cross_entropy(logits.float(), y, label_smoothing=settings.label_smoothing)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
