@@ -24,14 +24,7 @@ from mlmd_plugins.vcm.dataset import (
 )
 from mlmd_plugins.vcm.model import TimeSformer, VcmConfig
 from mlmd_plugins.vcm.toy import write_toy_dataset
-from mlmd_plugins.vcm.train import (
-    MIN_CALIBRATION_VIDEOS,
-    TrainSettings,
-    WeightAverage,
-    lr_factor,
-    param_groups,
-    train,
-)
+from mlmd_plugins.vcm.train import MIN_CALIBRATION_VIDEOS, TrainSettings, lr_factor, param_groups, train
 from mlmd_plugins.vcm.video import normalise
 
 from mlmd.components import StageError
@@ -226,46 +219,6 @@ def test_a_bfloat16_run_learns_and_exports_float32_weights(toy, tmp_path):
         train(tr, val, dataclasses.replace(settings, precision="half"), tmp_path / "x", progress=False)
 
 
-def test_weight_average_follows_the_trained_weights_and_ramps_up_its_decay():
-    model = TimeSformer(TINY)
-    average = WeightAverage(model, decay=0.99)
-    first = {k: v.clone() for k, v in model.state_dict().items()}
-    with torch.no_grad():
-        for p in model.parameters():
-            p.add_(1.0)
-    average.update(model)  # decay min(0.99, 1/10): mostly the new weights
-    name = "head.weight"
-    expected = 0.1 * first[name] + 0.9 * model.state_dict()[name]
-    assert torch.allclose(average.model.state_dict()[name], expected, atol=1e-6)
-    for _ in range(200):
-        average.update(model)
-    assert torch.allclose(average.model.state_dict()[name], model.state_dict()[name], atol=1e-4)
-    assert not any(p.requires_grad for p in average.model.parameters())
-
-
-def test_an_averaged_run_exports_and_resumes_its_average(toy, tmp_path):
-    tr, val = training_items(toy, None, 0.2, 0)
-    settings = TrainSettings(model=TINY, epochs=2, batch_size=8, warmup_epochs=1, lr=2e-3, average_decay=0.9)
-    out = tmp_path / "run"
-    train(tr, val, settings, out, progress=False, max_steps=2, log=lambda s: None)
-    ck = torch.load(out / "last.pt", weights_only=False)
-    assert ck["average"]["updates"] == 2
-    assert not torch.equal(ck["average"]["model"]["head.weight"], ck["model"]["head.weight"])
-    said = []
-    metrics = train(tr, val, settings, out, progress=False, log=said.append)
-    assert any(s.startswith("resumed") for s in said) and metrics["epochs_run"] == 2
-    ck = torch.load(out / "last.pt", weights_only=False)
-    steps = ck["state"]["step"]
-    assert ck["average"]["updates"] == steps  # every step of both sessions averaged
-    exported = torch.load(out / "vcm.pt", weights_only=True)["state_dict"]
-    best = torch.load(out / "best.pt", weights_only=True)
-    assert torch.equal(exported["head.weight"], best["head.weight"])
-    if metrics["best_epoch"] == 2:
-        assert torch.equal(exported["head.weight"], ck["average"]["model"]["head.weight"])
-    with pytest.raises(ValueError, match="average_decay"):
-        train(tr, val, dataclasses.replace(settings, average_decay=1.0), tmp_path / "x", progress=False)
-
-
 def test_temperature_scaling_tempers_overconfident_logits():
     gen = torch.Generator().manual_seed(0)
     labels = torch.randint(0, 5, (400,), generator=gen)
@@ -319,8 +272,6 @@ def test_every_model_option_of_the_command_reaches_the_settings():
         )
     )
     assert (s.model.stem, s.model.pool, s.stem_lr_scale) == ("cnn", "cls+mean", 4.0)
-    averaged = settings_from_args(parser.parse_args([*argv[:3], "--average-decay", "0.99"]))
-    assert averaged.average_decay == 0.99
     low = settings_from_args(parser.parse_args([*argv[:3], "--precision", "bfloat16"]))
     assert low.precision == "bfloat16"
     assert s.augment.exposure[0] > TrainSettings().augment.exposure[0]  # milder dimming

@@ -49,12 +49,6 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup-epochs", type=int, default=3)
     parser.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement")
     parser.add_argument(
-        "--average-decay",
-        type=float,
-        default=0.0,
-        help="validate and export a moving average of the weights (0.99: about the last 100 steps; 0: off)",
-    )
-    parser.add_argument(
         "--precision",
         choices=("float32", "bfloat16"),
         default="float32",
@@ -143,7 +137,6 @@ def settings_from_args(args: argparse.Namespace):
         threads=args.threads,
         normalisation=args.normalisation,
         augment=PHOTOMETRIC[args.photometric],
-        average_decay=args.average_decay,
         precision=args.precision,
     )
 

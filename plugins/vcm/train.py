@@ -11,15 +11,11 @@ One run lives in an output folder::
 
 AdamW with linear warm-up and cosine decay per step, label smoothing, early stopping on
 validation accuracy (ties broken by validation loss), temperature scaling fitted on the
-validation logits after training. With ``average_decay`` the model that is validated,
-kept and exported is an exponential moving average of the trained weights (a few dozen
-steps of them): on a few dozen training videos, one step's weights are noisy, and so is
-the choice of the best epoch by a handful of validation videos.
+validation logits after training.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import math
@@ -80,9 +76,6 @@ class TrainSettings:
     threads: int = 2
     normalisation: str = "clip"
     augment: Augment = field(default_factory=Augment)
-    #: 0: validate and export the trained weights themselves; else the weight of the old
-    #: average at each step (0.99: about the last 100 steps)
-    average_decay: float = 0.0
     #: ``bfloat16``: the training passes under bfloat16 autocast (weights and optimiser in
     #: float32), 1.5 times as fast on a CPU with native bfloat16 (a 224 px batch of 8 on
     #: one thread: 1.3 s a step against 2.0); validation and export stay float32
@@ -110,35 +103,6 @@ def lr_factor(step: int, total: int, warmup: int) -> float:
         return (step + 1) / warmup
     progress = (step - warmup) / max(1, total - warmup)
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
-
-
-class WeightAverage:
-    """An exponential moving average of a model's parameters and buffers, updated after
-    each step. Early steps weigh more (the decay ramps up as ``(1 + n) / (10 + n)``), so
-    the average is not held back by the random initial weights."""
-
-    def __init__(self, model: TimeSformer, decay: float) -> None:
-        self.decay = decay
-        self.model = copy.deepcopy(model).eval()
-        self.model.requires_grad_(False)
-        self.updates = 0
-
-    @torch.no_grad()
-    def update(self, model: TimeSformer) -> None:
-        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
-        self.updates += 1
-        for mine, theirs in zip(self.model.state_dict().values(), model.state_dict().values(), strict=True):
-            if mine.dtype.is_floating_point:
-                mine.mul_(d).add_(theirs, alpha=1.0 - d)
-            else:
-                mine.copy_(theirs)  # counters such as BatchNorm's num_batches_tracked
-
-    def state_dict(self) -> dict:
-        return {"model": self.model.state_dict(), "updates": self.updates}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.model.load_state_dict(state["model"])
-        self.updates = state["updates"]
 
 
 def param_groups(model: TimeSformer, settings: TrainSettings) -> list[dict]:
@@ -263,9 +227,6 @@ def train(
     if settings.precision not in TRAIN_PRECISIONS:
         expected = ", ".join(TRAIN_PRECISIONS)
         raise ValueError(f"precision (--precision): expected one of {expected}, got {settings.precision!r}")
-    if not 0.0 <= settings.average_decay < 1.0:
-        decay = settings.average_decay
-        raise ValueError(f"average_decay (--average-decay): expected 0 <= x < 1, got {decay}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log = log or (lambda text: print(text, flush=True))
@@ -288,8 +249,6 @@ def train(
 
     model = TimeSformer(cfg)
     opt = torch.optim.AdamW(param_groups(model, settings), lr=settings.lr)
-    average = WeightAverage(model, settings.average_decay) if settings.average_decay > 0 else None
-    kept = average.model if average else model  # the model validated, kept and exported
     steps_per_epoch = math.ceil(len(train_clips) / settings.batch_size)
     total_steps = steps_per_epoch * settings.epochs
     warmup = steps_per_epoch * settings.warmup_epochs
@@ -308,8 +267,6 @@ def train(
                 f"{last}: belongs to a run with other settings or data; use a new --out or --restart"
             )
         model.load_state_dict(ck["model"])
-        if average:
-            average.load_state_dict(ck["average"])
         state = ck["state"]
         if not (finish or state["stopped"] or state["epoch"] >= settings.epochs):
             opt.load_state_dict(ck["optimizer"])  # a run that trains on needs its optimiser
@@ -329,7 +286,6 @@ def train(
                 "settings": settings.to_dict(),
                 "data": data_id,
                 "model": model.state_dict(),
-                "average": average.state_dict() if average else None,
                 "optimizer": opt.state_dict(),
                 "state": state,
                 "rng": rng.bit_generator.state,
@@ -357,8 +313,6 @@ def train(
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
-            if average:
-                average.update(model)
             state["step"] += 1
             losses.append(float(loss.detach()))
             bar.show(
@@ -368,7 +322,7 @@ def train(
                 break
         record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "lr": opt.param_groups[0]["lr"]}
         if len(val_clips):
-            logits = predict_logits(kept, val_clips, settings)
+            logits = predict_logits(model, val_clips, settings)
             labels = torch.from_numpy(val_clips.labels)
             record["val_loss"] = float(F.cross_entropy(logits, labels))
             record["val_acc"] = float((logits.argmax(1) == labels).float().mean())
@@ -380,14 +334,13 @@ def train(
         state["epoch"] = epoch + 1
         if state["best"] is None or score > state["best"]:
             state["best"], state["best_epoch"] = score, epoch + 1
-            torch.save(kept.state_dict(), out / "best.pt")
+            torch.save(model.state_dict(), out / "best.pt")
         if state["epoch"] - state["best_epoch"] >= settings.patience:
             state["stopped"] = "early_stopping"
         save_last()
         if max_steps is not None and state["step"] >= max_steps:
             break
 
-    model = kept
     model.load_state_dict(torch.load(out / "best.pt", map_location="cpu", weights_only=True))
     metrics = {
         "command": state["command"],
