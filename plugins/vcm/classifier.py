@@ -7,8 +7,9 @@ Settings (cell config ``stages.classifier.settings``):
   quarter turns, then mirrored; training saw all eight); default 1. Each view is one more
   clip through the network, batched together
 * ``precision``: ``auto`` (default), ``float32`` or ``bfloat16``: the convolutional stem,
-  two thirds of the network's time, in bfloat16 (see ``model.Bfloat16Stem``: 36 -> 22 ms a
-  clip here). ``auto`` takes bfloat16 where the CPU computes it natively (AMX or
+  two thirds of the network's time, in bfloat16 (see ``model.Bfloat16Stem``; a clip here,
+  normalisation included: 41 -> 34 ms on two threads, 53 -> 42 on one, 7-15 ms less as the
+  machine varies). ``auto`` takes bfloat16 where the CPU computes it natively (AMX or
   AVX512-BF16 in ``/proc/cpuinfo``), float32 elsewhere: emulated, it is slower. The
   probabilities move by bfloat16's rounding, so ``mlmd bench vcm --precision`` measures both
 * ``threads``: torch intra-op threads (default 2, as the learned detector: the shipped
