@@ -259,9 +259,10 @@ def free_spot(
     grid = grid_points(np.arange(x0, x1 + 1e-9, GRID_M), np.arange(y0, y1 + 1e-9, GRID_M))
     order = np.argsort(np.linalg.norm(grid - np.asarray(near[:2]), axis=1), kind="stable")
     hull = foot.placed(0.0, 0.0, yaw)
+    low, high = hull.min(axis=0), hull.max(axis=0)
     for start in range(0, len(order), FIT_BLOCK):
         points = grid[order[start : start + FIT_BLOCK]]
-        lo, hi = points + hull.min(axis=0), points + hull.max(axis=0)
+        lo, hi = points + low, points + high
         fits = (lo[:, 0] >= x0) & (hi[:, 0] <= x1) & (lo[:, 1] >= y0) & (hi[:, 1] <= y1)
         for b in blocked:
             fits &= ~overlaps_at(hull, points, b, TABLE_CLEARANCE_M)

@@ -31,6 +31,8 @@ def register_classifiers(register):
 
 def setup_train(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``mlmd train vcm``."""
+    from .classifier import NUMERIC_PRECISIONS
+
     parser.add_argument("data", type=Path, help="dataset: <data>/<video_type>/<name>.mp4 (+ manifest.csv)")
     parser.add_argument("--out", type=Path, required=True, help="run folder: checkpoints, metrics, vcm.pt")
     parser.add_argument("--per-type", type=int, default=None, help="use at most N videos of each type")
@@ -50,7 +52,7 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--patience", type=int, default=20, help="early stopping: epochs without improvement")
     parser.add_argument(
         "--precision",
-        choices=("float32", "bfloat16"),
+        choices=NUMERIC_PRECISIONS,
         default="float32",
         help="bfloat16: train under bfloat16 autocast (1.5x as fast where the CPU has it natively)",
     )

@@ -25,6 +25,8 @@ SWEEP = (0.5, 0.6, 0.7, 0.8, 0.9)
 
 def setup_bench(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``mlmd bench vcm``."""
+    from .classifier import PRECISIONS
+
     parser.add_argument("--test", type=Path, required=True, help="held-out folder-per-class test set")
     parser.add_argument("--train", type=Path, default=None, help="training set to train the regimes from")
     parser.add_argument(
@@ -42,7 +44,7 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--precision",
-        choices=("auto", "float32", "bfloat16"),
+        choices=PRECISIONS,
         default="auto",
         help="the classifier's stem precision (classifier 'precision'; auto: bfloat16 where native)",
     )

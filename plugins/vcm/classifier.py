@@ -36,7 +36,9 @@ from mlmd.config import ConfigError
 from mlmd.model import VIDEO_TYPES, Demo, JobRequest, TaskLabel, task_of_video_type
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "vcm.pt"
-PRECISIONS = ("auto", "float32", "bfloat16")
+#: what a network can be run or trained in; the classifier also takes ``auto``
+NUMERIC_PRECISIONS = ("float32", "bfloat16")
+PRECISIONS = ("auto", *NUMERIC_PRECISIONS)
 #: /proc/cpuinfo flags of CPUs that compute bfloat16 natively
 NATIVE_BFLOAT16_FLAGS = ("amx_bf16", "avx512_bf16")
 #: passes on a blank clip at activation: after two, a pass takes its steady time

@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from mlmd.model import VIDEO_TYPES
 
 from .calibration import expected_calibration_error, fit_temperature
+from .classifier import NUMERIC_PRECISIONS
 from .dataset import (
     CACHE_FACTOR,
     Augment,
@@ -53,7 +54,6 @@ WEIGHTS_FORMAT = 1
 #: demos whose true type got under 5 % (54 against 27 at T = 1) and raised the NLL from
 #: 0.84 to 1.22.
 MIN_CALIBRATION_VIDEOS = 25
-TRAIN_PRECISIONS = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -224,8 +224,8 @@ def train(
     from that checkpoint. ``finish`` ends a stopped run where it is instead: no more
     epochs, its best checkpoint calibrated and exported. ``max_steps`` stops early (tests).
     """
-    if settings.precision not in TRAIN_PRECISIONS:
-        expected = ", ".join(TRAIN_PRECISIONS)
+    if settings.precision not in NUMERIC_PRECISIONS:
+        expected = ", ".join(NUMERIC_PRECISIONS)
         raise ValueError(f"precision (--precision): expected one of {expected}, got {settings.precision!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
