@@ -43,6 +43,9 @@ jobs:
   confirm_before_execute: true   # an operator confirms every plan before the robot moves
   min_task_confidence: 0.8
   inbox_settle_s: 2.0
+  # the scene is captured and detected while the classifier runs; false if the camera's
+  # driver must be called from one thread only, or to time each stage on its own
+  detect_beside_classify: true
 
 daemon:
   inbox: inbox

@@ -55,3 +55,4 @@ jobs:
   confirm_before_execute: false
   min_task_confidence: 0.6
   inbox_settle_s: 2.0
+  detect_beside_classify: true

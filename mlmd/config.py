@@ -183,11 +183,15 @@ class StagesConfig:
 
 @dataclass(frozen=True)
 class JobsConfig:
-    """How jobs run: operator holds, the classifier's threshold, inbox settling."""
+    """How jobs run: operator holds, the classifier's threshold, inbox settling, and
+    whether DETECT's work that needs no task label starts beside CLASSIFY."""
 
     confirm_before_execute: bool = False
     min_task_confidence: float = 0.6
     inbox_settle_s: float = 2.0
+    #: capture and detect the scene, and find and detect the demo's START and END frames,
+    #: while the classifier runs (False: all of it in DETECT, after the label)
+    detect_beside_classify: bool = True
 
     def __post_init__(self) -> None:
         if not 0 <= self.min_task_confidence <= 1:

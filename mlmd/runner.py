@@ -18,7 +18,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import Executor, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
@@ -172,6 +172,9 @@ class JobRunner:
         self.keepalive = keepalive
         self._cancelled: set[str] = set()
         self._executing: str | None = None
+        #: DETECT's label-free work, started beside CLASSIFY (see _observe_early)
+        self._lookahead: ThreadPoolExecutor | None = None
+        self._early: dict[str, Future[tuple[DetectedScene, ObservedDemo]]] = {}
         self._lock = threading.Lock()
         #: set by the daemon on SIGTERM: an execution stopped now is interrupted, not failed
         self.shutting_down = False
@@ -229,6 +232,8 @@ class JobRunner:
 
     def _transition(self, job: JobRequest, state: State, result: StepResult) -> State:
         new = self.journal.transition(job.job_id, state, result.outcome, result.detail, result.data)
+        if new != State.DETECT:
+            self._early.pop(job.job_id, None)  # not going on to DETECT: its early work is dropped
         if new in TERMINAL:
             self._cancelled.discard(job.job_id)
         self._notify("after_state", job=job, state=state, outcome=result.outcome, detail=result.detail)
@@ -319,6 +324,7 @@ class JobRunner:
         )
 
     def _classify(self, job: JobRequest) -> StepResult:
+        self._observe_early(job)
         templates = self.plugins.task_templates()
         if job.task_override is not None:
             if job.task_override not in templates:
@@ -345,20 +351,41 @@ class JobRunner:
         return TaskLabel(task, video_type, {video_type: 1.0}, by)
 
     def _detect(self, job: JobRequest) -> StepResult:
+        early = self._early.pop(job.job_id, None)
+        scene, observed = early.result() if early is not None else self._observe(job)
+        if self._pauses_read(job):
+            observed = self._read_pauses(observed, scene)
+        self.store.save_stage(job.job_id, OBSERVED, observed)
+        self.store.save_stage(job.job_id, State.DETECT, scene)
+        names = ", ".join(o.class_name for o in scene.objects) or "nothing"
+        frames = len(observed.key_frames)
+        data = {"objects": len(scene.objects), "key_frames": frames, "beside_classify": early is not None}
+        return StepResult(Outcome.OK, f"{len(scene.objects)} objects: {names}; {frames} key frames", data)
+
+    def _observe(self, job: JobRequest) -> tuple[DetectedScene, ObservedDemo]:
+        """DETECT's work that needs no task label: the scene captured and detected, the
+        demo's key frames found and START and END detected (PAUSE frames kept unread)."""
         capture = self.component("scene_source").capture(job)
         detector = self.component("detector")
         demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
         with detecting(detector) as pool:
             # the scene and the demo's key frames are independent captures: side by side
             scene_job = pool.submit(detector.detect, capture) if pool is not None else None
-            observed = observe_demo(demo, detector, capture, self._pauses_read(job), pool)
+            observed = observe_demo(demo, detector, capture, False, pool)
             scene = scene_job.result() if scene_job is not None else detector.detect(capture)
-        self.store.save_stage(job.job_id, OBSERVED, observed)
-        self.store.save_stage(job.job_id, State.DETECT, scene)
-        names = ", ".join(o.class_name for o in scene.objects) or "nothing"
-        frames = len(observed.key_frames)
-        data = {"objects": len(scene.objects), "key_frames": frames}
-        return StepResult(Outcome.OK, f"{len(scene.objects)} objects: {names}; {frames} key frames", data)
+        return scene, observed
+
+    def _observe_early(self, job: JobRequest) -> None:
+        """Start :meth:`_observe` on the lookahead thread, for DETECT to collect: the
+        classifier spends most of its time in one core's work (decoding is split in two,
+        the network gains little from a second thread), the detector uses the other."""
+        if not self.cell.jobs.detect_beside_classify or not STAGE_KINDS[State.DETECT]:
+            return
+        if any(kind not in self.components for kind in STAGE_KINDS[State.DETECT]):
+            return  # DETECT reports the missing component itself
+        if self._lookahead is None:
+            self._lookahead = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lookahead")
+        self._early[job.job_id] = self._lookahead.submit(self._observe, job)
 
     def _pauses_read(self, job: JobRequest) -> bool:
         """Whether the labelled task's template or the predictor reads the demo's PAUSE
@@ -372,11 +399,16 @@ class JobRunner:
         """``observed`` with its PAUSE frames detected (and so stored), for a reader of them."""
         if not observed.unread:
             return observed
-        detector = self.component("detector")
-        with detecting(detector) as pool:
-            observed = read_pauses(observed, detector, scene.capture, pool)
+        observed = self._read_pauses(observed, scene)
         self.store.save_stage(job.job_id, OBSERVED, observed)
         return observed
+
+    def _read_pauses(self, observed: ObservedDemo, scene: DetectedScene) -> ObservedDemo:
+        if not observed.unread:
+            return observed
+        detector = self.component("detector")
+        with detecting(detector) as pool:
+            return read_pauses(observed, detector, scene.capture, pool)
 
     def _prompt(self, job: JobRequest) -> StepResult:
         label: TaskLabel = self.store.load_stage(job.job_id, State.CLASSIFY)

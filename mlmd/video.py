@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,13 +48,18 @@ class DecodedDemo:
 
 def decode(path: Path, sample_fps: float = SAMPLE_FPS) -> DecodedDemo:
     """Decode the demo at ``path`` at ``sample_fps``, its last frame included; the most
-    recent demo is cached, so a job's stages decode it once."""
+    recent demo is cached, so a job's stages decode it once, and a caller on another
+    thread waits for a decode under way rather than starting its own."""
     path = Path(path)
     try:
         stamp = path.stat().st_mtime_ns
     except FileNotFoundError:
         raise StageError(f"{path}: the demo video is missing") from None
-    return _decode(path, stamp, sample_fps)
+    with _decoding:
+        return _decode(path, stamp, sample_fps)
+
+
+_decoding = threading.Lock()
 
 
 #: a demo is decoded in at most this many contiguous parts at once, one core each

@@ -242,3 +242,39 @@ def test_a_reading_the_classifier_all_but_ruled_out_waits_for_the_operator(
     assert runner.store.load_stage(job, State.CLASSIFY).task == 5  # what a confirm confirms
     assert runner.operator(job, "confirm") == State.DETECT
     assert runner.run_to_rest(job) == State.DONE
+
+
+def _stage_s(runner: JobRunner, job_id: str) -> dict[str, float]:
+    return {str(t.from_state): t.data["elapsed_s"] for t in runner.journal.transitions(job_id)[1:]}
+
+
+@pytest.mark.parametrize("beside", [True, False])
+def test_detect_work_runs_beside_the_classifier_when_the_cell_allows(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, beside: bool
+) -> None:
+    # the scene and the demo's START and END: three detections of 0.2 s, one at a time
+    # (the test detector is not thread-safe), all within the classifier's 1 s
+    monkeypatch.setenv("MLMD_TEST_SLEEP", "CLASSIFY=1.0,DETECT=0.2")
+    runner = make_runner(tmp_path, detect_beside_classify=beside)
+    job = new_job(runner, task=2)
+    assert runner.run_to_rest(job) == State.DONE
+    stage_s = _stage_s(runner, job)
+    detect = next(t for t in runner.journal.transitions(job) if t.from_state == State.DETECT)
+    assert detect.data["beside_classify"] is beside
+    assert detect.data["key_frames"] == len(runner.store.load_stage(job, "OBSERVED").key_frames) >= 2
+    if beside:
+        assert stage_s["DETECT"] < 0.3 and stage_s["CLASSIFY"] >= 1.0
+    else:
+        assert stage_s["DETECT"] >= 0.6
+
+
+def test_detect_work_started_for_a_job_that_fails_classification_is_dropped(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MLMD_TEST_FAIL", "CLASSIFY")
+    runner = make_runner(tmp_path)
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.FAILED
+    assert runner._early == {}  # nothing held for a DETECT that will not come
+    monkeypatch.delenv("MLMD_TEST_FAIL")
+    assert runner.run_to_rest(new_job(runner, "j2")) == State.DONE

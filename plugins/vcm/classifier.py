@@ -12,10 +12,11 @@ Settings (cell config ``stages.classifier.settings``):
   machine varies). ``auto`` takes bfloat16 where the CPU computes it natively (AMX or
   AVX512-BF16 in ``/proc/cpuinfo``), float32 elsewhere: emulated, it is slower. The
   probabilities move by bfloat16's rounding, so ``mlmd bench vcm --precision`` measures both
-* ``threads``: torch intra-op threads (default 2, as the learned detector: the shipped
-  224 px model takes 28 ms on two threads and 50 ms on one, and nothing else runs while a
-  job classifies. Set 1 on a machine that other work keeps busy: two threads stall when
-  anything holds the other core, 28 ms to over 1 s per clip with a training run beside it)
+* ``threads``: torch intra-op threads (default 1). The runner detects the scene and the
+  demo's START and END beside the classifier (``jobs.detect_beside_classify``), so the
+  other core is busy: two threads stall when anything holds it (28 ms to over 1 s a clip
+  with a training run beside it), and on 40 paired bench jobs one thread made the whole
+  job 32 ms faster (median). Alone on an idle machine two threads are 7-8 ms faster a clip
 
 Tasks 1 and 3 share the ``simple_manipulation`` video type; the job decides: novel
 nouns given -> task 3, else task 1. Whether a label is confident enough is the runner's
@@ -127,7 +128,7 @@ class VcmClassifier(Component):
 
     def __init__(self, settings: Mapping[str, object]) -> None:
         self.weights = Path(str(settings.get("weights") or DEFAULT_WEIGHTS)).expanduser()
-        threads = settings.get("threads", 2)
+        threads = settings.get("threads", 1)
         if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
             raise ConfigError(
                 None, "stages.classifier.settings.threads", f"expected a positive integer, got {threads!r}"
