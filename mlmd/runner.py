@@ -379,7 +379,7 @@ class JobRunner:
         """Start :meth:`_observe` on the lookahead thread, for DETECT to collect: the
         classifier spends most of its time in one core's work (decoding is split in two,
         the network gains little from a second thread), the detector uses the other."""
-        if not self.cell.jobs.detect_beside_classify or not STAGE_KINDS[State.DETECT]:
+        if not self.cell.jobs.detect_beside_classify:
             return
         if any(kind not in self.components for kind in STAGE_KINDS[State.DETECT]):
             return  # DETECT reports the missing component itself
@@ -404,6 +404,7 @@ class JobRunner:
         return observed
 
     def _read_pauses(self, observed: ObservedDemo, scene: DetectedScene) -> ObservedDemo:
+        """``observed`` with its PAUSE frames detected, in the scene's camera."""
         if not observed.unread:
             return observed
         detector = self.component("detector")
