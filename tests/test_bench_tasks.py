@@ -146,6 +146,56 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
     assert (out / "bench_tasks.png").stat().st_size > 1000
 
 
+def test_paired_settings_apply_to_a_copy_of_the_cell() -> None:
+    data = {"jobs": {"min_task_confidence": 0.6}, "stages": {"classifier": {"use": "vcm"}}}
+    twin = bench.with_settings(
+        data, ["jobs.detect_beside_classify=false", "stages.classifier.settings.threads=2", "name= x"]
+    )
+    assert twin["jobs"] == {"min_task_confidence": 0.6, "detect_beside_classify": False}
+    assert twin["stages"]["classifier"] == {"use": "vcm", "settings": {"threads": 2}}
+    assert twin["name"] == "x"
+    assert data == {"jobs": {"min_task_confidence": 0.6}, "stages": {"classifier": {"use": "vcm"}}}
+    with pytest.raises(ValueError, match="expected KEY=VALUE"):
+        bench.with_settings(data, ["jobs.detect_beside_classify"])
+    with pytest.raises(ValueError, match=r"jobs\.min_task_confidence is 0\.6, not a mapping"):
+        bench.with_settings(data, ["jobs.min_task_confidence.x=1"])
+
+
+def test_paired_runs_every_job_twice_and_reports_the_difference(
+    job: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(job, out / "jobs" / "bright" / "task1" / "seed0000")
+    parser = argparse.ArgumentParser()
+    bench.setup(parser)
+    common = ["--jobs", "1", "--tasks", "1", "--lighting", "bright", "--methods", "mlm_n", "--out", str(out),
+              "--quiet"]  # fmt: skip
+    args = parser.parse_args(
+        [*common, "--json", str(out / "r.json"), "--paired", "jobs.detect_beside_classify=false"]
+    )
+    assert bench.run(args) == 0
+    data = json.loads((out / "r.json").read_text())
+    pairs = data["paired"]["mlm_n"]
+    assert pairs["settings"] == ["jobs.detect_beside_classify=false"]
+    (mine,), (theirs,) = data["jobs"]["mlm_n"], pairs["jobs"]
+    assert (mine["task"], mine["seed"]) == (theirs["task"], theirs["seed"])
+    assert pairs["overall"]["jobs"] == 1 and pairs["by_cell"]["bright"]["1"]["jobs"] == 1
+    if mine["state"] == theirs["state"] == "DONE":
+        stages = ("AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN")
+        a, b = (sum(j["stage_s"].get(s, 0.0) for s in stages) for j in (mine, theirs))
+        assert pairs["overall"]["pairs"] == 1
+        assert pairs["overall"]["median_difference_ms"] == pytest.approx(1000.0 * (b - a), abs=0.2)
+    assert "--paired jobs.detect_beside_classify=false" in data["meta"]["command"]
+    assert (
+        "## Paired: every job also run with `jobs.detect_beside_classify=false`"
+        in (out / "bench_tasks.md").read_text()
+    )
+    # a setting the cell does not have is refused before any job runs, by its key
+    bad = parser.parse_args([*common, "--paired", "jobs.detect_besides=false"])
+    assert bench.run(bad) == 2
+    assert "detect_besides" in capsys.readouterr().err
+
+
 def test_prepare_renders_only_the_missing_job_folders(job: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     cached = out / "jobs" / "bright" / "task1" / "seed0000"

@@ -20,6 +20,7 @@ runs with what is installed: the job's task given instead of the classifier, the
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import shutil
@@ -95,6 +96,15 @@ def setup(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="keep every job's state under --out/runs (by default only the failed jobs' are kept)",
     )
+    parser.add_argument(
+        "--paired",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="run every job twice, also with this cell setting (a dotted key, a YAML value; "
+        "repeatable), in alternating order, and report the median paired difference in time "
+        "before execution: a change measured where the machine cannot drift between the two",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -166,8 +176,6 @@ class Setup:
 
 def method_cell(base: Path, method: str, args: argparse.Namespace, out: Path):
     """The cell config of ``method``: the base cell with its predictor and weights set."""
-    from mlmd.config import load_cell_config
-
     data = yaml.safe_load(base.read_text())
     stages = data["stages"]
     stages["predictor"] = {"use": "vima_oneshot" if method == "vima" else "grounded"}
@@ -185,10 +193,45 @@ def method_cell(base: Path, method: str, args: argparse.Namespace, out: Path):
     backend = stages["backend"]
     if args.backend_mode is not None and backend.get("use") == "drake_sim":
         backend["settings"] = {**(backend.get("settings") or {}), "mode": args.backend_mode}
-    path = out / "cells" / f"{method}.yaml"
+    return cell_file(data, out / "cells" / f"{method}.yaml"), data
+
+
+def cell_file(data: dict, path: Path):
+    """Write a cell's YAML ``data`` to ``path`` and load it (``ConfigError`` names the key)."""
+    from mlmd.config import load_cell_config
+
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return load_cell_config(path), data
+    return load_cell_config(path)
+
+
+def with_settings(data: dict, settings: Sequence[str]) -> dict:
+    """A copy of a cell's YAML ``data`` with ``dotted.key=value`` settings applied (each
+    value read as YAML: ``false``, ``2``, ``[1, 2]``); ``ValueError`` names a malformed one."""
+    out = copy.deepcopy(data)
+    for item in settings:
+        key, sep, text = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            raise ValueError(f"--paired {item!r}: expected KEY=VALUE, e.g. jobs.detect_beside_classify=false")
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                where = ".".join(parts[: i + 1])
+                raise ValueError(f"--paired {item!r}: {where} is {child!r}, not a mapping")
+            node = child
+        node[parts[-1]] = yaml.safe_load(text)
+    return out
+
+
+def paired_setup(method: str, data: dict, settings: Sequence[str], out: Path, runs: Path) -> Setup:
+    """The method's cell with ``settings`` applied, built: the other half of each pair."""
+    twin = with_settings(data, settings)
+    cell = cell_file(twin, out / "cells" / f"{method}-paired.yaml")
+    return build_setup(f"{method}-paired", cell, twin, runs / f"{method}-paired")
 
 
 def build_setup(name: str, cell, data: dict, state: Path) -> Setup:
@@ -417,27 +460,35 @@ def run(args: argparse.Namespace) -> int:
     results: dict[str, list[JobResult]] = {}
     notes: dict[str, list[str]] = {}
     runs = out / "runs" / time.strftime("%Y%m%d-%H%M%S")
+    paired: dict[str, list[JobResult]] = {}
     for method in methods:
         try:
             cell, data = method_cell(base, method, args, out)
             setup = build_setup(method, cell, data, runs / method)
-        except ConfigError as exc:
+            twin = paired_setup(method, data, args.paired, out, runs) if args.paired else None
+        except (ConfigError, ValueError) as exc:
             print(f"mlmd bench tasks: {METHODS[method]}: {exc}", file=sys.stderr)
             return 2
         notes[method] = setup.notes
-        plugins = Plugins.for_cell(setup.cell)
-        results[method] = []
+        runs_of = [(setup, Plugins.for_cell(setup.cell), results.setdefault(method, []), "")]
+        if twin is not None:
+            runs_of.append((twin, Plugins.for_cell(twin.cell), paired.setdefault(method, []), "-paired"))
         try:
-            for (lighting, task, seed), folder in folders.items():
-                job_id = f"{method}-{lighting}-t{task}-s{seed:04d}"
-                r = run_job(setup, plugins, folder, job_id, runs / method, keep_state=args.keep_jobs)
-                results[method].append(r)
-                if not args.quiet:
-                    verdict = "success" if r.success else f"fail ({r.state}: {r.reason[:100]})"
-                    print(f"{METHODS[method]:14} task {task} seed {seed} {lighting}: {verdict}", flush=True)
+            for i, ((lighting, task, seed), folder) in enumerate(folders.items()):
+                # in pairs, the order alternates, so that neither setting always goes first
+                for run_setup, plugins, into, suffix in runs_of if i % 2 == 0 else runs_of[::-1]:
+                    job_id = f"{method}{suffix}-{lighting}-t{task}-s{seed:04d}"
+                    state = runs / f"{method}{suffix}"
+                    r = run_job(run_setup, plugins, folder, job_id, state, keep_state=args.keep_jobs)
+                    into.append(r)
+                    if not args.quiet:
+                        verdict = "success" if r.success else f"fail ({r.state}: {r.reason[:100]})"
+                        name = METHODS[method] + (" paired" if suffix else "")
+                        print(f"{name:14} task {task} seed {seed} {lighting}: {verdict}", flush=True)
         finally:
-            for component in setup.components.values():
-                getattr(component, "deactivate", lambda: None)()
+            for run_setup, *_ in runs_of:
+                for component in run_setup.components.values():
+                    getattr(component, "deactivate", lambda: None)()
     from mlmd.host import machine_facts
 
     summary = summarise(results, tasks, lightings)
@@ -462,20 +513,24 @@ def run(args: argparse.Namespace) -> int:
                 )
                 if getattr(args, flag) is not None
             )
+            + "".join(f" --paired {item}" for item in args.paired)
         ),
         "backend_mode": args.backend_mode or "the cell's",
     }
     from .report import write_chart, write_markdown
 
     whole = overall(results)
+    pairs = {m: compare_pairs(results[m], rs, args.paired) for m, rs in paired.items()}
     chart = write_chart(summary, out / "bench_tasks.png")
-    report = write_markdown(summary, meta, out / "bench_tasks.md", chart, whole)
+    report = write_markdown(summary, meta, out / "bench_tasks.md", chart, whole, pairs)
     payload = {
         "meta": meta,
         "summary": summary,
         "overall": whole,
         "jobs": {m: [r.__dict__ for r in rs] for m, rs in results.items()},
     }
+    if paired:
+        payload["paired"] = {m: {**pairs[m], "jobs": [r.__dict__ for r in rs]} for m, rs in paired.items()}
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(payload, indent=1))
@@ -519,6 +574,36 @@ def summarise(results: Mapping[str, list[JobResult]], tasks: Sequence[int], ligh
                     "template_reads": _read_rates(mine),
                 }
     return out
+
+
+def compare_pairs(base: Sequence[JobResult], other: Sequence[JobResult], settings: Sequence[str]) -> dict:
+    """Each job run as the method's cell says and with ``settings``: per task and lighting
+    and over every job, the medians before execution of the pairs where both got through
+    PLAN, and the median of each pair's difference (``settings`` less the cell's; ms)."""
+
+    def one(pairs: list[tuple[JobResult, JobResult]]) -> dict:
+        both = [(a, b) for a, b in pairs if before_execution([a]) and before_execution([b])]
+        mine = [before_execution([a])[0] for a, _ in both]
+        theirs = [before_execution([b])[0] for _, b in both]
+        return {
+            "pairs": len(both),
+            "before_execution_ms": _median_ms(mine),
+            "paired_before_execution_ms": _median_ms(theirs),
+            "median_difference_ms": _median_ms([b - a for a, b in zip(mine, theirs, strict=True)]),
+            "success": sum(a.success for a, _ in pairs),
+            "paired_success": sum(b.success for _, b in pairs),
+            "jobs": len(pairs),
+        }
+
+    pairs = list(zip(base, other, strict=True))
+    cells: dict = {}
+    for a, b in pairs:
+        cells.setdefault(a.lighting, {}).setdefault(str(a.task), []).append((a, b))
+    return {
+        "settings": list(settings),
+        "by_cell": {lt: {t: one(ps) for t, ps in by.items()} for lt, by in cells.items()},
+        "overall": one(pairs),
+    }
 
 
 def before_execution(results: Sequence[JobResult]) -> list[float]:

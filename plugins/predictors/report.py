@@ -26,10 +26,16 @@ def _cells(summary: Mapping, method: str, lighting: str, task: int) -> Mapping |
 
 
 def write_markdown(
-    summary: Mapping, meta: Mapping, path: Path, chart: Path | None, whole: Mapping | None = None
+    summary: Mapping,
+    meta: Mapping,
+    path: Path,
+    chart: Path | None,
+    whole: Mapping | None = None,
+    pairs: Mapping | None = None,
 ) -> Path:
     """Write the Markdown report: success per task, EID, stage times, failures, notes;
-    ``whole``: each method's figures over every job (:func:`bench.overall`)."""
+    ``whole``: each method's figures over every job (:func:`bench.overall`); ``pairs``:
+    each method's jobs run again with other settings (:func:`bench.compare_pairs`)."""
     methods = list(summary)
     lightings = sorted({lt for m in summary.values() for lt in m}, key=lambda s: s != "bright")
     tasks = sorted({int(t) for m in summary.values() for lt in m.values() for t in lt})
@@ -103,6 +109,7 @@ def write_markdown(
                 f"{w['before_execution_ms']} | {w['before_execution_p90_ms']} |"
             )
     lines += _readings_table(summary, methods, lightings, tasks)
+    lines += _pairs_table(pairs or {})
     lines += ["", "## Why jobs failed", ""]
     for m in methods:
         for lt in lightings:
@@ -146,6 +153,38 @@ def _readings_table(summary: Mapping, methods: list, lightings: list, tasks: lis
                 if reads:
                     row = [_pct(reads.get(str(t))) for t in templates]
                     lines.append(f"| {METHOD_NAMES[m]} | {lt} | {task} | " + " | ".join(row) + " |")
+    return lines
+
+
+def _pairs_table(pairs: Mapping) -> list[str]:
+    """Each job run twice, as the cell says and with other settings, in alternating order."""
+    if not pairs:
+        return []
+    settings = ", ".join(f"`{s}`" for s in next(iter(pairs.values()))["settings"])
+    lines = [
+        "",
+        f"## Paired: every job also run with {settings}",
+        "",
+        "Medians before execution (ms) of the pairs where both got through PLAN, and the "
+        "median of each pair's difference (paired less the cell's): the two runs of a job "
+        "follow each other, so the machine's drift falls out of the difference.",
+        "",
+        "| method | lighting | task | pairs | the cell's | paired | median difference "
+        "| success: the cell's / paired |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+
+    def row(method: str, lighting: str, task: str, c: Mapping) -> str:
+        return (
+            f"| {METHOD_NAMES[method]} | {lighting} | {task} | {c['pairs']} | {c['before_execution_ms']} | "
+            f"{c['paired_before_execution_ms']} | {c['median_difference_ms']} | "
+            f"{c['success']} / {c['paired_success']} of {c['jobs']} |"
+        )
+
+    for method, p in pairs.items():
+        for lighting, by_task in p["by_cell"].items():
+            lines += [row(method, lighting, task, c) for task, c in by_task.items()]
+        lines.append(row(method, "all", "all", p["overall"]))
     return lines
 
 

@@ -219,6 +219,8 @@ class VcmClassifier(Component):
         from .video import normalise
 
         assert self.loaded is not None
+        if torch.get_num_threads() != self.threads:  # torch's count is the process's: another
+            torch.set_num_threads(self.threads)  # component (a learned detector) may have set its own
         x = torch.from_numpy(normalise(clip, self.loaded.normalisation)).unsqueeze(0)
         x = torch.cat([view(x, turns, mirror) for turns, mirror in VIEWS[self.views]])
         with torch.inference_mode():
