@@ -25,6 +25,8 @@ import numpy as np
 from mlmd.components import StageError
 
 SAMPLE_FPS = 10.0
+#: held while a demo is decoded: a second caller waits for it and takes it from the cache
+_decoding = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -57,9 +59,6 @@ def decode(path: Path, sample_fps: float = SAMPLE_FPS) -> DecodedDemo:
         raise StageError(f"{path}: the demo video is missing") from None
     with _decoding:
         return _decode(path, stamp, sample_fps)
-
-
-_decoding = threading.Lock()
 
 
 #: a demo is decoded in at most this many contiguous parts at once, one core each
