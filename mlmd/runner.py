@@ -360,7 +360,9 @@ class JobRunner:
         names = ", ".join(o.class_name for o in scene.objects) or "nothing"
         frames = len(observed.key_frames)
         data = {"objects": len(scene.objects), "key_frames": frames, "beside_classify": early is not None}
-        return StepResult(Outcome.OK, f"{len(scene.objects)} objects: {names}; {frames} key frames", data)
+        beside = " (begun beside CLASSIFY)" if early is not None else ""
+        detail = f"{len(scene.objects)} objects: {names}; {frames} key frames{beside}"
+        return StepResult(Outcome.OK, detail, data)
 
     def _observe(self, job: JobRequest) -> tuple[DetectedScene, ObservedDemo]:
         """DETECT's work that needs no task label: the scene captured and detected, the
