@@ -79,7 +79,12 @@ class DemoSource(Protocol):
 
 @runtime_checkable
 class SceneSource(Protocol):
-    """Gives an RGB-D capture of the current scene, with intrinsics and camera pose."""
+    """Gives an RGB-D capture of the current scene, with intrinsics and camera pose.
+
+    ``capture`` (and the detector's ``detect``) may be called on the runner's lookahead
+    thread while the classifier runs on another (``jobs.detect_beside_classify``); a camera
+    driver that must be called from one thread only needs that setting false.
+    """
 
     def capture(self, job: JobRequest) -> SceneCapture: ...
 
