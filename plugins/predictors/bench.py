@@ -15,6 +15,11 @@ MLM(N)-sized training, from ``--weights-small``/``--weights-normal`` and
 cannot be built as configured (no weights, a detector not installed) the bench says so and
 runs with what is installed: the job's task given instead of the classifier, the
 ``opencv`` detector instead of a missing one.
+
+``--paired KEY=VALUE`` runs every job a second time with a cell setting changed, the two
+runs of a job back to back in alternating order, and reports the median of the paired
+differences in time before execution: this machine's speed drifts by tens of percent
+between whole runs, never between the two halves of a pair.
 """
 
 from __future__ import annotations
@@ -582,9 +587,9 @@ def compare_pairs(base: Sequence[JobResult], other: Sequence[JobResult], setting
     PLAN, and the median of each pair's difference (``settings`` less the cell's; ms)."""
 
     def one(pairs: list[tuple[JobResult, JobResult]]) -> dict:
-        both = [(a, b) for a, b in pairs if before_execution([a]) and before_execution([b])]
-        mine = [before_execution([a])[0] for a, _ in both]
-        theirs = [before_execution([b])[0] for _, b in both]
+        timed = [(before_execution([a]), before_execution([b])) for a, b in pairs]
+        both = [(ta[0], tb[0]) for ta, tb in timed if ta and tb]
+        mine, theirs = [a for a, _ in both], [b for _, b in both]
         return {
             "pairs": len(both),
             "before_execution_ms": _median_ms(mine),
