@@ -171,9 +171,32 @@ def test_paired_runs_every_job_twice_and_reports_the_difference(
     common = ["--jobs", "1", "--tasks", "1", "--lighting", "bright", "--methods", "mlm_n", "--out", str(out),
               "--quiet"]  # fmt: skip
     args = parser.parse_args(
-        [*common, "--json", str(out / "r.json"), "--paired", "jobs.detect_beside_classify=false"]
+        [
+            *common,
+            "--json",
+            str(out / "r.json"),
+            "--keep-jobs",
+            "--paired",
+            "jobs.detect_beside_classify=false",
+        ]
     )
     assert bench.run(args) == 0
+    # the same scene and key frames whether DETECT's work ran beside CLASSIFY or after it
+    from mlmd.jobfiles import JobStore
+
+    (run,) = (out / "runs").iterdir()
+    stored = [
+        JobStore(run / name / "jobs").load_stage(f"{name}-bright-t1-s0000", stage)
+        for name in ("mlm_n", "mlm_n-paired")
+        for stage in ("DETECT", "OBSERVED")
+    ]
+    beside_scene, beside_observed, after_scene, after_observed = stored
+    assert [(o.class_name, o.position) for o in beside_scene.objects] == [
+        (o.class_name, o.position) for o in after_scene.objects
+    ]
+    assert [(f.index, f.kind, len(f.objects)) for f in beside_observed.key_frames] == [
+        (f.index, f.kind, len(f.objects)) for f in after_observed.key_frames
+    ]
     data = json.loads((out / "r.json").read_text())
     pairs = data["paired"]["mlm_n"]
     assert pairs["settings"] == ["jobs.detect_beside_classify=false"]
