@@ -298,3 +298,28 @@ def test_ik_restarts_from_home_when_the_seed_leads_nowhere(planner):
     q = homed.solve(target, None, seed)
     assert q is not None
     np.testing.assert_allclose(planner.tcp_pose(q).translation(), target, atol=2e-4)
+
+
+def test_ik_solves_a_near_target_with_its_yaw_by_newton_steps_and_the_rest_by_snopt(planner):
+    from mlmd_plugins.drake.ik import TcpIk, tool_down
+
+    args = (planner.plant, planner.handles, planner.lower, planner.upper, 0, np.random.default_rng(0))
+    newton, snopt = TcpIk(*args, newton_reach_m=0.1), TcpIk(*args, newton_reach_m=0.0)
+    seed = snopt.solve(np.array([0.40, 0.05, 0.18]), 0.3, planner.q_home)
+    assert seed is not None
+    below = np.array([0.40, 0.05, 0.10])  # 8 cm straight down: a descent's end
+    q = newton.solve(below, 0.3, seed)
+    assert (newton.newton_solves, newton.solves) == (1, 0)  # no program solved
+    X = planner.tcp_pose(q)
+    np.testing.assert_allclose(X.translation(), below, atol=1e-7)  # the exact pose
+    np.testing.assert_allclose(X.rotation().matrix(), tool_down(0.3).matrix(), atol=1e-7)
+    # SNOPT's answer lies within its tolerances of the same pose, near the same joints
+    q_snopt = snopt.solve(below, 0.3, seed)
+    assert np.max(np.abs(q - q_snopt)) < 0.01
+    np.testing.assert_allclose(planner.tcp_pose(q_snopt).translation(), below, atol=2e-4)
+    # beyond the reach, with its yaw free, or refused: SNOPT solves it as before
+    far = np.array([0.30, -0.20, 0.12])
+    assert newton.solve(far, 0.3, seed) is not None
+    assert newton.solve(below, None, seed) is not None
+    assert newton.solve(below, 0.3, seed, accept=lambda q: q[0] > 5.0) is None
+    assert newton.newton_solves == 2 and newton.solves >= 3

@@ -5,6 +5,13 @@ box, the tool's z axis along base -z (yaw free, or a given yaw), the cell's join
 limits, and a cost on the distance to the seed so the arm moves as little as it can.
 The first try starts from the seed, the next from the home posture when one is given;
 the other restarts start from random configurations.
+
+A target with its yaw given and near the seed's TCP (``newton_reach_m``: a descent's
+midpoint, the grasp below the approach) is first solved by Newton steps on Drake's TCP
+Jacobian: six equations in six joints, 0.12 ms against SNOPT's 1.4 on this machine. Its
+root is the exact pose (SNOPT stops inside its tolerances, up to 3.5e-3 rad away in the
+joints); when it does not converge within the joint limits, or its answer is refused,
+SNOPT solves the target as before.
 """
 
 from __future__ import annotations
@@ -18,12 +25,16 @@ from mlmd_plugins.drake.robot import RobotHandles
 from pydrake.math import RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import SnoptSolver
 
 POSITION_TOLERANCE_M = 1e-4
 ANGLE_TOLERANCE_RAD = 1e-3
 #: the seed's pull per joint: the wrist's last axis turns freely, so it weighs least.
 SEED_WEIGHTS = np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.1])
+#: Newton steps stop when the TCP is this close (m, and rad) or after this many steps
+NEWTON_TOLERANCE = 1e-8
+NEWTON_STEPS = 12
 
 
 def tool_down(yaw: float) -> RotationMatrix:
@@ -60,8 +71,11 @@ class TcpIk:
         restarts: int,
         rng: np.random.Generator,
         home: np.ndarray | None = None,
+        newton_reach_m: float = 0.0,
     ) -> None:
         self.plant, self.handles = plant, handles
+        self.context = plant.CreateDefaultContext()
+        self.newton_reach_m = newton_reach_m
         self.lower, self.upper = lower, upper
         self.restarts, self.rng = restarts, rng
         # the first restart: from the home posture SNOPT reached 40 of 40 table targets,
@@ -72,6 +86,7 @@ class TcpIk:
         # for the benchmark: programs solved, and per target: solved or not, time taken
         self.solves = 0
         self.solve_time_s = 0.0
+        self.newton_solves = 0
         self.targets: list[tuple[bool, float]] = []
 
     def solve(
@@ -87,6 +102,11 @@ class TcpIk:
         seeds += [self.home] if self.home is not None else []
         seeds += [self.rng.uniform(self.lower, self.upper) for _ in range(self.restarts)]
         started = time.perf_counter()
+        if yaw is not None:
+            q = self._newton(np.asarray(position, float), yaw, seeds[0])
+            if q is not None and accept(q):
+                self.targets.append((True, time.perf_counter() - started))
+                return q
         for start in seeds:
             t0 = time.perf_counter()
             q = self._solve_once(np.asarray(position, float), yaw, start, seeds[0])
@@ -98,6 +118,37 @@ class TcpIk:
                 self.targets.append((True, time.perf_counter() - started))
                 return q
         self.targets.append((False, time.perf_counter() - started))
+        return None
+
+    def _newton(self, position: np.ndarray, yaw: float, seed: np.ndarray) -> np.ndarray | None:
+        """The configuration putting the TCP exactly at ``position`` pointing down at
+        ``yaw``, by Newton steps from ``seed``; None when the target is farther than
+        ``newton_reach_m`` from the seed's TCP, or the steps do not converge inside the
+        joint limits."""
+        plant, context, tcp, world = self.plant, self.context, self.handles.tcp, self.plant.world_frame()
+        plant.SetPositions(context, seed)
+        if np.linalg.norm(plant.CalcRelativeTransform(context, world, tcp).translation() - position) > (
+            self.newton_reach_m
+        ):
+            return None
+        target = tool_down(yaw)
+        q = np.array(seed, dtype=float)
+        for _ in range(NEWTON_STEPS):
+            plant.SetPositions(context, q)
+            X = plant.CalcRelativeTransform(context, world, tcp)
+            turn = target.multiply(X.rotation().inverse()).ToAngleAxis()
+            shift = position - X.translation()
+            if turn.angle() < NEWTON_TOLERANCE and np.linalg.norm(shift) < NEWTON_TOLERANCE:
+                self.newton_solves += 1
+                q = nearest_turn(q, seed, self.lower, self.upper)
+                return q if np.all(q >= self.lower) and np.all(q <= self.upper) else None
+            J = plant.CalcJacobianSpatialVelocity(
+                context, JacobianWrtVariable.kQDot, tcp, np.zeros(3), world, world
+            )
+            try:
+                q = q + np.linalg.solve(J, np.concatenate([turn.axis() * turn.angle(), shift]))
+            except np.linalg.LinAlgError:  # a singular arm: SNOPT's problem
+                return None
         return None
 
     def _solve_once(

@@ -72,6 +72,8 @@ class PlannerOptions:
     ik_restarts: int = 6
     rrt_iterations: int = 1500
     clearance_influence_m: float = 0.05
+    #: yaw-given IK targets this near the seed's TCP are solved by Newton steps first (0: never)
+    newton_reach_m: float = 0.1
     seed: int = 0
 
     @staticmethod
@@ -135,7 +137,14 @@ class DrakePlanner(Component):
         self.rng = np.random.default_rng(o.seed)
         self.q_home = home(robot)
         self.ik = TcpIk(
-            self.plant, self.handles, self.lower, self.upper, o.ik_restarts, self.rng, home=self.q_home
+            self.plant,
+            self.handles,
+            self.lower,
+            self.upper,
+            o.ik_restarts,
+            self.rng,
+            home=self.q_home,
+            newton_reach_m=o.newton_reach_m,
         )
 
     # ----------------------------------------------------------------- kinematics
