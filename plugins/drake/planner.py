@@ -455,14 +455,20 @@ class _Job:
             raise self._fail(index, phase, step, "the straight move collides with the scene")
         return [qa, qb]
 
-    def _clearance(self, q: np.ndarray) -> float:
+    def _clearance(self, q: np.ndarray, bound: float = math.inf) -> float:
         """The smallest true gap between the robot (with what it holds) and anything else,
-        up to the influence distance. Drake reports environment gaps less the padding."""
+        up to the influence distance, or a number >= ``bound`` when it is not below it.
+        Drake reports environment gaps less the padding, so its smallest distance is a
+        lower bound; sorting out which are environment gaps is most of the cost, and only
+        worth it when that bound is below ``bound``."""
         o = self.p.options
         c = self.p.checker.CalcRobotClearance(q, o.clearance_influence_m)
         d = c.distances()
         if not len(d):
             return o.clearance_influence_m
+        lowest = float(np.min(d))
+        if lowest >= bound:
+            return lowest
         env = np.array([t == RobotCollisionType.kEnvironmentCollision for t in c.collision_types()])
         return float(np.min(d + np.where(env, o.padding_m, 0.0)))
 
@@ -480,7 +486,7 @@ class _Job:
                     index, phase, step, f"the TCP leaves the workspace at {where} (t = {times[k]:.2f} s)"
                 )
         for q in positions:
-            self.min_clearance = min(self.min_clearance, self._clearance(q))
+            self.min_clearance = min(self.min_clearance, self._clearance(q, self.min_clearance))
         self.timings["timing_s"] += t1 - t0
         self.timings["checks_s"] += time.perf_counter() - t1
         self.items.append(Move(index, phase, JointTrajectory(times, positions), tcp_positions=tcp))
