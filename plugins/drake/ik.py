@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 from mlmd_plugins.drake.robot import RobotHandles
-from pydrake.math import RotationMatrix
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -125,31 +125,34 @@ class TcpIk:
         ``yaw``, by Newton steps from ``seed``; None when the target is farther than
         ``newton_reach_m`` from the seed's TCP, or the steps do not converge inside the
         joint limits."""
-        plant, context, tcp, world = self.plant, self.context, self.handles.tcp, self.plant.world_frame()
-        plant.SetPositions(context, seed)
-        if np.linalg.norm(plant.CalcRelativeTransform(context, world, tcp).translation() - position) > (
-            self.newton_reach_m
-        ):
+        if np.linalg.norm(self._tcp(seed).translation() - position) > self.newton_reach_m:
             return None
         target = tool_down(yaw)
         q = np.array(seed, dtype=float)
         for _ in range(NEWTON_STEPS):
-            plant.SetPositions(context, q)
-            X = plant.CalcRelativeTransform(context, world, tcp)
+            X = self._tcp(q)
             turn = target.multiply(X.rotation().inverse()).ToAngleAxis()
             shift = position - X.translation()
             if turn.angle() < NEWTON_TOLERANCE and np.linalg.norm(shift) < NEWTON_TOLERANCE:
-                self.newton_solves += 1
                 q = nearest_turn(q, seed, self.lower, self.upper)
-                return q if np.all(q >= self.lower) and np.all(q <= self.upper) else None
-            J = plant.CalcJacobianSpatialVelocity(
-                context, JacobianWrtVariable.kQDot, tcp, np.zeros(3), world, world
+                if np.any(q < self.lower) or np.any(q > self.upper):
+                    return None
+                self.newton_solves += 1
+                return q
+            world = self.plant.world_frame()
+            J = self.plant.CalcJacobianSpatialVelocity(
+                self.context, JacobianWrtVariable.kQDot, self.handles.tcp, np.zeros(3), world, world
             )
             try:
                 q = q + np.linalg.solve(J, np.concatenate([turn.axis() * turn.angle(), shift]))
             except np.linalg.LinAlgError:  # a singular arm: SNOPT's problem
                 return None
         return None
+
+    def _tcp(self, q: np.ndarray) -> RigidTransform:
+        """The TCP's pose in the base frame at ``q`` (in this solver's own context)."""
+        self.plant.SetPositions(self.context, q)
+        return self.plant.CalcRelativeTransform(self.context, self.plant.world_frame(), self.handles.tcp)
 
     def _solve_once(
         self, position: np.ndarray, yaw: float | None, start: np.ndarray, seed: np.ndarray
