@@ -34,6 +34,8 @@ def test_bench_plan_writes_its_figures(tmp_path: Path, capsys):
     assert result["machine"]["cpus"] >= 1
     assert result["jobs_planned"] + result["jobs_failed"] == 3
     assert 0.0 <= result["ik"]["success_rate"] <= 1.0
+    # every descent's end is near its start: Newton steps solve some targets of each job
+    assert result["ik"]["newton_solved"] >= result["jobs_planned"]
     # two parts a scene: per-step time is half the per-job time, job by job
     for job in result["jobs"]:
         assert job["steps"] == 2
