@@ -399,11 +399,10 @@ class JobRunner:
 
     def _with_pauses(self, job: JobRequest, observed: ObservedDemo, scene: DetectedScene) -> ObservedDemo:
         """``observed`` with its PAUSE frames detected (and so stored), for a reader of them."""
-        if not observed.unread:
-            return observed
-        observed = self._read_pauses(observed, scene)
-        self.store.save_stage(job.job_id, OBSERVED, observed)
-        return observed
+        read = self._read_pauses(observed, scene)
+        if read is not observed:
+            self.store.save_stage(job.job_id, OBSERVED, read)
+        return read
 
     def _read_pauses(self, observed: ObservedDemo, scene: DetectedScene) -> ObservedDemo:
         """``observed`` with its PAUSE frames detected, in the scene's camera."""

@@ -203,11 +203,11 @@ def test_paired_runs_every_job_twice_and_reports_the_difference(
     (mine,), (theirs,) = data["jobs"]["mlm_n"], pairs["jobs"]
     assert (mine["task"], mine["seed"]) == (theirs["task"], theirs["seed"])
     assert pairs["overall"]["jobs"] == 1 and pairs["by_cell"]["bright"]["1"]["jobs"] == 1
-    if mine["state"] == theirs["state"] == "DONE":
-        stages = ("AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN")
-        a, b = (sum(j["stage_s"].get(s, 0.0) for s in stages) for j in (mine, theirs))
-        assert pairs["overall"]["pairs"] == 1
-        assert pairs["overall"]["median_difference_ms"] == pytest.approx(1000.0 * (b - a), abs=0.2)
+    assert mine["state"] == theirs["state"] == "DONE"  # this job goes through either way
+    stages = ("AWAIT_DEMO", "CLASSIFY", "DETECT", "PROMPT", "PLAN")
+    a, b = (sum(j["stage_s"].get(s, 0.0) for s in stages) for j in (mine, theirs))
+    assert pairs["overall"]["pairs"] == 1
+    assert pairs["overall"]["median_difference_ms"] == pytest.approx(1000.0 * (b - a), abs=0.2)
     assert "--paired jobs.detect_beside_classify=false" in data["meta"]["command"]
     assert (
         "## Paired: every job also run with `jobs.detect_beside_classify=false`"
