@@ -49,16 +49,29 @@ def register_scene_sources(register):
 
 
 def setup_synth(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``mlmd synth {videos,detection,job,sheet}``."""
+    """Arguments of ``mlmd synth {videos,activity,detection,job,sheet}``."""
     parser.add_argument("--cell", type=Path, default=None, help="cell config (default: the simulated cell)")
     parser.add_argument(
         "--seed", type=int, default=0, help="dataset seed; the same seed gives the same files"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    sub = parser.add_subparsers(dest="synth_kind", required=True, metavar="{videos,detection,job,sheet}")
+    sub = parser.add_subparsers(
+        dest="synth_kind", required=True, metavar="{videos,activity,detection,job,sheet}"
+    )
     videos = sub.add_parser("videos", help="demo videos, one folder per video type, with a CSV manifest")
     videos.add_argument("out", type=Path)
     videos.add_argument("--per-type", type=int, default=10, help="videos of each of the 5 types (9:1 split)")
+    activity = sub.add_parser(
+        "activity", help="unlabelled demos of random carries with their attributes, for pretraining"
+    )
+    activity.add_argument("out", type=Path)
+    activity.add_argument("--count", type=int, default=100, help="demos to write")
+    activity.add_argument(
+        "--shard",
+        default="0/1",
+        metavar="I/N",
+        help="write only the I-th of N equal shares (N processes share the work; default 0/1)",
+    )
     detection = sub.add_parser("detection", help="RGB-D images with YOLO labels and a data.yaml")
     detection.add_argument("out", type=Path)
     detection.add_argument("--images", type=int, default=100)
@@ -91,6 +104,18 @@ def run_synth(args: argparse.Namespace) -> int:
             return 2
         rows = write_videos(args.out, args.per_type, args.seed, cell, progress=not args.quiet)
         print(f"{len(rows)} videos, manifest {args.out / 'videos' / 'manifest.csv'}")
+    elif args.synth_kind == "activity":
+        from .activity import write_activities
+
+        try:
+            index, shards = (int(v) for v in args.shard.split("/"))
+            if args.count < 1 or not 0 <= index < shards:
+                raise ValueError
+        except ValueError:
+            print("mlmd synth activity: expected --count >= 1, --shard I/N with 0 <= I < N", file=sys.stderr)
+            return 2
+        rows = write_activities(args.out, args.count, args.seed, cell, not args.quiet, (index, shards))
+        print(f"{len(rows)} activity demos in {args.out / 'activity'}")
     elif args.synth_kind == "detection":
         from .dataset import write_detection
 

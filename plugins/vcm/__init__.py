@@ -105,15 +105,24 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="end a stopped run now: calibrate and export its best checkpoint",
     )
+    parser.add_argument(
+        "--pretrain",
+        action="store_true",
+        help="<data> is an activity folder (mlmd synth activity): learn its attributes, export backbone.pt",
+    )
+    parser.add_argument(
+        "--init", type=Path, default=None, help="start from this backbone.pt (a --pretrain run's)"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def settings_from_args(args: argparse.Namespace):
+def settings_from_args(args: argparse.Namespace, num_classes: int = 5):
     from .dataset import PHOTOMETRIC
     from .model import VcmConfig
     from .train import TrainSettings
 
     model = VcmConfig(
+        num_classes=num_classes,
         frames=args.frames,
         image_size=args.size,
         patch=args.patch,
@@ -140,6 +149,8 @@ def settings_from_args(args: argparse.Namespace):
         normalisation=args.normalisation,
         augment=PHOTOMETRIC[args.photometric],
         precision=args.precision,
+        targets="activity" if args.pretrain else "video_type",
+        init=str(args.init) if args.init else "",
     )
 
 
@@ -161,11 +172,21 @@ def run_train(args: argparse.Namespace) -> int:
 
     from .train import train
 
+    heads = None
     try:
-        settings = settings_from_args(args)
-        tr, val = training_items(
-            args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
-        )
+        if args.pretrain:
+            from .pretraining import scan_activity, split_activity
+
+            if args.per_type is not None:
+                raise ValueError("--per-type counts video types; an activity folder has none (--pretrain)")
+            items, heads = scan_activity(args.data)
+            tr, val = split_activity(items, args.val_fraction, args.seed)
+            settings = settings_from_args(args, sum(heads.values()))
+        else:
+            settings = settings_from_args(args)
+            tr, val = training_items(
+                args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
+            )
         command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:] if a != "--finish")
         metrics = train(
             tr,
@@ -177,10 +198,18 @@ def run_train(args: argparse.Namespace) -> int:
             command=command,
             cache_dir=args.cache,
             finish=args.finish,
+            heads=heads,
         )
     except (StageError, ValueError) as exc:
         print(f"mlmd train vcm: {exc}", file=sys.stderr)
         return 2
+    if heads:
+        acc = metrics.get("validation", {}).get("accuracy", float("nan"))
+        print(
+            f"pretrained on {len(tr)} activity videos, validated on {len(val)}: mean attribute "
+            f"accuracy {acc:.3f}; backbone {args.out / 'backbone.pt'}"
+        )
+        return 0
     acc = metrics.get("validation", {}).get("accuracy", float("nan"))
     print(
         f"trained on {len(tr)} videos, validated on {len(val)}: accuracy {acc:.3f}, "

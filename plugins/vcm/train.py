@@ -43,6 +43,7 @@ from .dataset import (
     train_indices,
 )
 from .model import TimeSformer, VcmConfig, count_flops, count_parameters
+from .pretraining import head_accuracies, load_backbone, multi_head_loss, save_backbone
 from .report import confusion_matrix, per_class_recall, write_confusion_png
 from .video import normalise
 
@@ -76,6 +77,12 @@ class TrainSettings:
     threads: int = 2
     normalisation: str = "clip"
     augment: Augment = field(default_factory=Augment)
+    #: what the network learns: ``video_type`` (the classifier) or ``activity`` (the
+    #: attributes of an activity folder, one head each: pretraining, which exports
+    #: ``backbone.pt`` instead of ``vcm.pt``)
+    targets: str = "video_type"
+    #: a backbone file to start from (every weight but the head's), or "" for from scratch
+    init: str = ""
     #: ``bfloat16``: the training passes under bfloat16 autocast (weights and optimiser in
     #: float32), 1.5 times as fast on a CPU with native bfloat16 (a 224 px batch of 8 on
     #: one thread: 1.3 s a step against 2.0); validation and export stay float32
@@ -217,8 +224,12 @@ def train(
     log: Callable[[str], None] | None = None,
     cache_dir: Path | None = None,
     finish: bool = False,
+    heads: dict[str, int] | None = None,
 ) -> dict:
     """Train, early-stop, calibrate and export; returns the metrics (also in metrics.json).
+
+    With ``settings.targets == "activity"`` the labels are attribute tuples of the
+    ``heads`` (name: class count) and the run exports ``backbone.pt`` (pretraining).
 
     With ``resume`` and an ``out/last.pt`` of the same settings and data, the run goes on
     from that checkpoint. ``finish`` ends a stopped run where it is instead: no more
@@ -227,6 +238,7 @@ def train(
     if settings.precision not in NUMERIC_PRECISIONS:
         expected = ", ".join(NUMERIC_PRECISIONS)
         raise ValueError(f"precision (--precision): expected one of {expected}, got {settings.precision!r}")
+    sizes = _head_sizes(settings, heads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log = log or (lambda text: print(text, flush=True))
@@ -248,6 +260,8 @@ def train(
     val_clips = Clips(val_items, cfg, cache, loaded)
 
     model = TimeSformer(cfg)
+    if settings.init:
+        load_backbone(model, Path(settings.init))
     opt = torch.optim.AdamW(param_groups(model, settings), lr=settings.lr)
     steps_per_epoch = math.ceil(len(train_clips) / settings.batch_size)
     total_steps = steps_per_epoch * settings.epochs
@@ -308,7 +322,7 @@ def train(
             x, y = train_clips.batch(idx, cfg, settings.normalisation, rng, settings.augment)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=settings.precision == "bfloat16"):
                 logits = model(x)
-            loss = F.cross_entropy(logits.float(), y, label_smoothing=settings.label_smoothing)
+            loss = objective_loss(logits.float(), y, sizes, settings.label_smoothing)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -324,8 +338,13 @@ def train(
         if len(val_clips):
             logits = predict_logits(model, val_clips, settings)
             labels = torch.from_numpy(val_clips.labels)
-            record["val_loss"] = float(F.cross_entropy(logits, labels))
-            record["val_acc"] = float((logits.argmax(1) == labels).float().mean())
+            record["val_loss"] = float(objective_loss(logits, labels, sizes))
+            if sizes:
+                accuracies = head_accuracies(logits, labels, sizes)
+                record["val_acc_by_head"] = dict(zip(heads or {}, accuracies, strict=True))
+                record["val_acc"] = float(np.mean(accuracies))
+            else:
+                record["val_acc"] = float((logits.argmax(1) == labels).float().mean())
             score = [record["val_acc"], -record["val_loss"]]
         else:
             score = [0.0, -record["train_loss"]]
@@ -354,6 +373,8 @@ def train(
         "stopped_by": state["stopped"] or ("epochs" if state["epoch"] >= settings.epochs else "max_steps"),
         "history": state["history"],
     }
+    if sizes:
+        return _export_backbone(model, settings, heads or {}, val_clips, out, metrics)
     temperature = 1.0
     if len(val_clips):
         logits = predict_logits(model, val_clips, settings)
@@ -372,6 +393,53 @@ def train(
         )
     metrics["temperature"] = temperature
     export(model, settings, temperature, out / "vcm.pt", metrics)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def _head_sizes(settings: TrainSettings, heads: dict[str, int] | None) -> list[int]:
+    """The class counts of the heads when pretraining ([] for the classifier)."""
+    if settings.targets == "video_type":
+        return []
+    if settings.targets != "activity":
+        raise ValueError(f"targets: expected video_type or activity, got {settings.targets!r}")
+    if not heads or sum(heads.values()) != settings.model.num_classes:
+        raise ValueError(f"activity targets need heads whose classes sum to num_classes, got {heads!r}")
+    return list(heads.values())
+
+
+def objective_loss(
+    logits: torch.Tensor, labels: torch.Tensor, sizes: Sequence[int], label_smoothing: float = 0.0
+) -> torch.Tensor:
+    """Cross-entropy of the video type, or the mean of the heads' when ``sizes`` is given."""
+    if sizes:
+        return multi_head_loss(logits, labels, sizes, label_smoothing)
+    return F.cross_entropy(logits, labels, label_smoothing=label_smoothing)
+
+
+def _export_backbone(
+    model: TimeSformer,
+    settings: TrainSettings,
+    heads: dict[str, int],
+    val_clips: Clips,
+    out: Path,
+    metrics: dict,
+) -> dict:
+    """Pretraining's end: the heads' validation accuracies and ``backbone.pt``."""
+    validation: dict = {"videos": len(val_clips)}
+    if len(val_clips):
+        logits = predict_logits(model, val_clips, settings)
+        labels = torch.from_numpy(val_clips.labels)
+        accuracies = head_accuracies(logits, labels, list(heads.values()))
+        validation["accuracy_by_head"] = dict(zip(heads, accuracies, strict=True))
+        validation["accuracy"] = float(np.mean(accuracies))
+        exact = torch.ones(len(labels), dtype=torch.bool)
+        for i, part in enumerate(torch.split(logits, list(heads.values()), dim=1)):
+            exact &= part.argmax(1) == labels[:, i]
+        validation["all_heads_right"] = float(exact.float().mean())
+    metrics["validation"] = validation
+    metrics["attributes"] = heads
+    save_backbone(model, heads, out / "backbone.pt", validation)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
 
