@@ -17,6 +17,7 @@ from mlmd_plugins.vcm.pretraining import (
     scan_activity,
     split_activity,
 )
+from mlmd_plugins.vcm.ship import sha256, ship
 from mlmd_plugins.vcm.toy import write_toy_dataset, write_toy_video
 from mlmd_plugins.vcm.train import TrainSettings, train
 
@@ -102,6 +103,10 @@ def test_pretraining_learns_the_attributes_and_a_classifier_starts_from_its_back
     fine = TrainSettings(model=TINY, epochs=1, batch_size=8, lr=1e-9, warmup_epochs=1, init=str(backbone))
     train(ftr, fval, fine, tmp_path / "fine", progress=False, log=lambda s: None)
     tuned = torch.load(tmp_path / "fine" / "vcm.pt", weights_only=True)["state_dict"]
+    # the run says what it started from, and shipping it carries that into the manifest
+    shipped = ship(tmp_path / "fine", tmp_path / "weights")
+    assert shipped["pretraining"]["sha256"] == sha256(backbone)
+    assert shipped["pretraining"]["data"]["train"] == len(tr)
     # at a negligible rate the classifier's body is the backbone's (the stem's batch-norm
     # statistics follow the new data whatever the rate); its head is new
     body = [k for k in saved if not k.startswith("head.") and "running_" not in k and "num_batches" not in k]

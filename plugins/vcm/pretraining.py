@@ -14,6 +14,7 @@ fine-tunes a classifier from it (every weight but the head's).
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -157,3 +158,17 @@ def load_backbone(model: TimeSformer, path: Path) -> None:
     missing, unexpected = model.load_state_dict(weights, strict=False)
     if unexpected or any(not k.startswith("head.") for k in missing):
         raise StageError(f"{path}: weights do not fit (missing {missing}, unexpected {unexpected})")
+
+
+def backbone_record(path: Path) -> dict:
+    """What a classifier started from: the backbone file's sha256 and, from the metrics
+    of the run that wrote it (beside it), that run's command, data and validation."""
+    path = Path(path)
+    record: dict = {"file": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    metrics = path.parent / "metrics.json"
+    if metrics.is_file():
+        run = json.loads(metrics.read_text())
+        for key in ("command", "data", "validation", "epochs_run", "best_epoch"):
+            if key in run:
+                record[key] = run[key]
+    return record

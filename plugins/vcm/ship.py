@@ -69,6 +69,8 @@ def ship(run: Path, dest: Path = WEIGHTS_DIR, data_note: str = "", name: str = "
         "temperature": metrics["temperature"],
         "validation": {k: v for k, v in metrics.get("validation", {}).items() if k != "confusion"},
     }
+    if "init" in metrics:  # fine-tuned from a pretrained backbone: how that was made
+        manifest["pretraining"] = metrics["init"]
     manifest_path(target).write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest
 

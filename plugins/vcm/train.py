@@ -43,7 +43,7 @@ from .dataset import (
     train_indices,
 )
 from .model import TimeSformer, VcmConfig, count_flops, count_parameters
-from .pretraining import head_accuracies, load_backbone, multi_head_loss, save_backbone
+from .pretraining import backbone_record, head_accuracies, load_backbone, multi_head_loss, save_backbone
 from .report import confusion_matrix, per_class_recall, write_confusion_png
 from .video import normalise
 
@@ -373,6 +373,8 @@ def train(
         "stopped_by": state["stopped"] or ("epochs" if state["epoch"] >= settings.epochs else "max_steps"),
         "history": state["history"],
     }
+    if settings.init:
+        metrics["init"] = backbone_record(Path(settings.init))
     if sizes:
         return _export_backbone(model, settings, heads or {}, val_clips, out, metrics)
     temperature = 1.0
