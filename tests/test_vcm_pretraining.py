@@ -126,3 +126,30 @@ def test_a_backbone_of_another_network_is_refused_by_name(tmp_path):
         load_backbone(other, tmp_path / "x.pt")
     with pytest.raises(StageError, match="not found"):
         load_backbone(other, tmp_path / "none.pt")
+
+
+def _train_command(argv: list[str]) -> int:
+    import argparse
+
+    from mlmd_plugins.vcm import run_train, setup_train
+
+    parser = argparse.ArgumentParser()
+    setup_train(parser)
+    return run_train(parser.parse_args(argv))
+
+
+def test_the_command_pretrains_then_fine_tunes_from_the_backbone(activity, tmp_path, capsys):
+    tiny = ["--frames", "4", "--size", "32", "--dim", "48", "--depth", "2", "--heads", "2", "--quiet"]
+    pre = tmp_path / "pre"
+    assert _train_command([str(activity), "--pretrain", "--out", str(pre), "--epochs", "1", *tiny]) == 0
+    assert "pretrained on 16 activity videos, validated on 4" in capsys.readouterr().out
+    toy = write_toy_dataset(tmp_path / "toy", 2, size=48)
+    fine = [str(toy), "--out", str(tmp_path / "fine"), "--epochs", "1", *tiny]
+    assert _train_command([*fine, "--init", str(pre / "backbone.pt")]) == 0
+    metrics = json.loads((tmp_path / "fine" / "metrics.json").read_text())
+    assert metrics["settings"]["init"] == str(pre / "backbone.pt") and "init" in metrics
+    # a network unlike the backbone's, or a per-type count for an activity folder, is refused
+    assert _train_command([*fine, "--dim", "64", "--restart", "--init", str(pre / "backbone.pt")]) == 2
+    assert "differs (dim: backbone 48, here 64)" in capsys.readouterr().err
+    assert _train_command([str(activity), "--pretrain", "--per-type", "3", "--out", str(pre)]) == 2
+    assert "--per-type" in capsys.readouterr().err
