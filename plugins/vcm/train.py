@@ -5,6 +5,8 @@ One run lives in an output folder::
     last.pt         model, optimiser, schedule, epoch, history, RNG: resumes a killed run
     best.pt         the best model on validation so far
     vcm.pt          the exported classifier (weights, config, temperature, classes)
+    backbone.pt     instead of vcm.pt when pretraining (``targets="activity"``): the network
+                    for a classifier to start from (``init``; see :mod:`.pretraining`)
     metrics.json    settings, data sizes, history, validation metrics, calibration
     confusion.png   the validation confusion matrix
     cache/          decoded, downsampled clips (uint8 .npy; ``cache_dir`` puts them elsewhere)
