@@ -20,6 +20,7 @@ import pickle
 import secrets
 import shutil
 import tempfile
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -93,11 +94,20 @@ def request_from_record(job_id: str, folder: Path, request: Mapping[str, Any], o
 
 
 class JobStore:
-    """The record folders of all jobs, under ``<state_dir>/jobs``."""
+    """The record folders of all jobs, under ``<state_dir>/jobs``.
+
+    The outputs this store saved for the job it saved last are also kept in memory, and
+    a load of one of them returns that object rather than reading the file again (a job
+    reads its scene and key frames, megabytes, in three or four later stages). Values
+    loaded are shared, so stages treat them as read-only, as the frozen data types ask.
+    """
 
     def __init__(self, root: Path) -> None:
         self.root = root
         root.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()  # a file and its kept copy change together
+        self._kept_job = ""
+        self._kept: dict[str, object] = {}
 
     def folder(self, job_id: str) -> Path:
         return self.root / job_id
@@ -115,7 +125,11 @@ class JobStore:
                 pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
                 f.flush()
                 os.fsync(f.fileno())
-            os.replace(tmp, target)
+            with self._lock:
+                os.replace(tmp, target)
+                if job_id != self._kept_job:
+                    self._kept_job, self._kept = job_id, {}
+                self._kept[state] = value
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
@@ -132,6 +146,9 @@ class JobStore:
 
     def load_stage(self, job_id: str, state: str) -> Any:
         """Load a stage's saved output; ``KeyError`` when the stage has not finished."""
+        with self._lock:
+            if job_id == self._kept_job and state in self._kept:
+                return self._kept[state]
         path = self.folder(job_id) / "stages" / f"{state}.pkl"
         if not path.exists():
             raise KeyError(f"job {job_id} has no saved output of {state}")
