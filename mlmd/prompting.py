@@ -221,6 +221,12 @@ def _draw_item(canvas: np.ndarray, kind: str, value: Any, x: int, top: int) -> N
         cv2.putText(canvas, label[:16], (x, top + _THUMB + 16), _FONT, 0.4, (80, 80, 80), 1, cv2.LINE_AA)
 
 
+def write_prompt_record(prompt: Prompt, folder: Path) -> None:
+    """A job's record of its prompt: ``prompt.json``, its images and ``prompt.png``."""
+    save_prompt(prompt, folder)
+    save_prompt_png(prompt, folder / "prompt.png")
+
+
 def save_prompt_png(prompt: Prompt, path: Path) -> Path:
     """Write the operator's picture of the prompt."""
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -18,9 +18,10 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -45,7 +46,7 @@ from mlmd.model import (
     video_type_of_task,
 )
 from mlmd.plugins import Plugins
-from mlmd.prompting import check_prompt, save_prompt, save_prompt_png, token_text
+from mlmd.prompting import check_prompt, token_text, write_prompt_record
 
 log = structlog.get_logger("mlmd.runner")
 
@@ -175,6 +176,8 @@ class JobRunner:
         #: DETECT's label-free work, started beside CLASSIFY (see _observe_early)
         self._lookahead: ThreadPoolExecutor | None = None
         self._early: dict[str, Future[tuple[DetectedScene, ObservedDemo]]] = {}
+        #: the prompt records being written beside PLAN (see _prompt)
+        self._records: dict[str, Future[None]] = {}
         self._lock = threading.Lock()
         #: set by the daemon on SIGTERM: an execution stopped now is interrupted, not failed
         self.shutting_down = False
@@ -236,6 +239,7 @@ class JobRunner:
             self._early.pop(job.job_id, None)  # not going on to DETECT: its early work is dropped
         if new in TERMINAL:
             self._cancelled.discard(job.job_id)
+            self._records.pop(job.job_id, None)  # a job cancelled before PLAN waits for nothing
         self._notify("after_state", job=job, state=state, outcome=result.outcome, detail=result.detail)
         return new
 
@@ -385,9 +389,13 @@ class JobRunner:
             return
         if any(kind not in self.components for kind in STAGE_KINDS[State.DETECT]):
             return  # DETECT reports the missing component itself
+        self._early[job.job_id] = self._beside(self._observe, job)
+
+    def _beside(self, work: Callable[..., Any], *args: Any) -> Future:
+        """Run ``work(*args)`` on the lookahead thread, beside the job's own."""
         if self._lookahead is None:
             self._lookahead = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lookahead")
-        self._early[job.job_id] = self._lookahead.submit(self._observe, job)
+        return self._lookahead.submit(work, *args)
 
     def _pauses_read(self, job: JobRequest) -> bool:
         """Whether the labelled task's template or the predictor reads the demo's PAUSE
@@ -453,13 +461,34 @@ class JobRunner:
                     f"task {choice.task} ({choice.video_type}) {said}{refused}: confirm or override",
                     {"task": choice.task, "confidence": round(choice.confidence, 4)},
                 )
-        record = self.store.folder(job.job_id) / "prompt"
-        save_prompt(prompt, record)
-        save_prompt_png(prompt, record / "prompt.png")
         self.store.save_stage(job.job_id, State.PROMPT, prompt)
+        # the operator's record of the prompt (its JSON and pictures) is written beside
+        # PLAN, which waits for it: it needs no part of the job's own thread
+        record = self._prompt_record(job)
+        self._records[job.job_id] = self._beside(write_prompt_record, prompt, record)
         return StepResult(Outcome.OK, token_text(prompt), {"prompt": str(record / "prompt.png")})
 
+    def _prompt_record(self, job: JobRequest) -> Path:
+        return self.store.folder(job.job_id) / "prompt"
+
     def _plan(self, job: JobRequest) -> StepResult:
+        record = self._records.pop(job.job_id, None)
+        try:
+            result = self._plan_motion(job)
+        finally:
+            if record is not None:
+                wait([record])
+        if record is not None:
+            try:
+                record.result()
+            except OSError as exc:
+                raise StageError(f"the prompt record could not be written: {exc}") from exc
+        elif not (self._prompt_record(job) / "prompt.png").is_file():
+            # written beside a PLAN that a restart cut short: written again here
+            write_prompt_record(self.store.load_stage(job.job_id, State.PROMPT), self._prompt_record(job))
+        return result
+
+    def _plan_motion(self, job: JobRequest) -> StepResult:
         from mlmd.safety import check_plan
 
         prompt = self.store.load_stage(job.job_id, State.PROMPT)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -278,3 +279,36 @@ def test_detect_work_started_for_a_job_that_fails_classification_is_dropped(
     assert runner._early == {}  # nothing held for a DETECT that will not come
     monkeypatch.delenv("MLMD_TEST_FAIL")
     assert runner.run_to_rest(new_job(runner, "j2")) == State.DONE
+
+
+def test_the_prompt_record_is_written_beside_plan_and_again_after_a_restart(
+    with_testcell: None, tmp_path: Path
+) -> None:
+    runner = make_runner(tmp_path)
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.DONE
+    record = runner.store.folder(job) / "prompt"
+    assert (record / "prompt.json").is_file() and (record / "prompt.png").is_file()
+    assert runner._records == {}
+    # a restart between PROMPT and PLAN (the record's writing cut short): PLAN writes it
+    second = new_job(runner, "j2")
+    assert runner.run_through(second, State.PROMPT) == State.PLAN
+    runner._records[second].result()
+    shutil.rmtree(runner.store.folder(second) / "prompt")
+    restarted = JobRunner(
+        runner.cell, runner.plugins, runner.journal, JobStore(tmp_path / "jobs"), runner.components
+    )
+    assert restarted.run_to_rest(second) == State.DONE
+    assert (restarted.store.folder(second) / "prompt" / "prompt.png").is_file()
+
+
+def test_a_prompt_record_that_cannot_be_written_fails_the_job_at_plan(
+    with_testcell: None, tmp_path: Path
+) -> None:
+    runner = make_runner(tmp_path)
+    job = new_job(runner)
+    runner.store.folder(job).mkdir(parents=True, exist_ok=True)
+    (runner.store.folder(job) / "prompt").write_text("a file where the record's folder goes")
+    assert runner.run_to_rest(job) == State.FAILED
+    failed = runner.journal.transitions(job)[-1]
+    assert failed.from_state == State.PLAN and "the prompt record could not be written" in failed.detail
