@@ -472,6 +472,8 @@ class JobRunner:
         return self.store.folder(job.job_id) / "prompt"
 
     def _plan(self, job: JobRequest) -> StepResult:
+        """Plan the motion while the prompt record is written; the job leaves PLAN with
+        its record complete (written here if a restart since PROMPT lost it)."""
         record = self._records.pop(job.job_id, None)
         try:
             result = self._plan_motion(job)
@@ -484,7 +486,6 @@ class JobRunner:
             except OSError as exc:
                 raise StageError(f"the prompt record could not be written: {exc}") from exc
         elif not (self._prompt_record(job) / "prompt.png").is_file():
-            # written beside a PLAN that a restart cut short: written again here
             write_prompt_record(self.store.load_stage(job.job_id, State.PROMPT), self._prompt_record(job))
         return result
 
