@@ -24,7 +24,7 @@ import numpy as np
 from mlmd.config import CellConfig
 
 from .camera import CameraModel
-from .dataset import Progress, _samples
+from .dataset import Progress, dataset_samples
 from .demo import FPS_CHOICES, plan_demo, render_demo
 from .hand import sample_demonstrator
 from .job import job_rng, write_video
@@ -164,7 +164,7 @@ def write_activities(
     root = Path(out) / "activity"
     root.mkdir(parents=True, exist_ok=True)
     (root / ATTRIBUTES_FILE).write_text(json.dumps(ATTRIBUTES, indent=1))
-    samples = [s for i, s in enumerate(_samples(seed, count)) if i % shards == index]
+    samples = [s for i, s in enumerate(dataset_samples(seed, count)) if i % shards == index]
     bar = Progress(len(samples), "activity", enabled=progress)
     rows = []
     for _split, s, lighting in samples:

@@ -92,7 +92,7 @@ def split_seeds(seed: int, n: int) -> tuple[list[int], list[int]]:
     return seeds[n_test:], seeds[:n_test]
 
 
-def _samples(seed: int, n: int) -> Iterator[tuple[str, int, str]]:
+def dataset_samples(seed: int, n: int) -> Iterator[tuple[str, int, str]]:
     """(split, sample seed, lighting) for n samples, bright and dim alternating in each split."""
     train, test = split_seeds(seed, n)
     for split, seeds in (("train", train), ("test", test)):
@@ -121,7 +121,7 @@ def write_videos(
         folder = root / video_type
         folder.mkdir(parents=True, exist_ok=True)
         task = TASK_OF_TYPE[video_type]
-        for split, s, lighting in _samples(seed * 31 + label, per_type):
+        for split, s, lighting in dataset_samples(seed * 31 + label, per_type):
             name = f"{video_type}_{s:010d}_{lighting}"
             job = make_job(task, s, lighting, cell)
             truth = write_demo(job, folder / f"{name}.mp4")
@@ -201,7 +201,7 @@ def write_detection(out: Path, n_images: int, seed: int, cell: CellConfig, progr
     camera = CameraModel.from_cell(cell)
     category = {n: str(c.value) for n, c in cell.classes.items()}
     bar = Progress(n_images, "detection", enabled=progress)
-    for split, s, lighting in _samples(seed, n_images):
+    for split, s, lighting in dataset_samples(seed, n_images):
         rng = job_rng(0, s, lighting)
         objects = random_scene(rng)
         look = sample_look(rng, lighting)
