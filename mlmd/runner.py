@@ -486,7 +486,8 @@ class JobRunner:
             except OSError as exc:
                 raise StageError(f"the prompt record could not be written: {exc}") from exc
         elif not (self._prompt_record(job) / "prompt.png").is_file():
-            write_prompt_record(self.store.load_stage(job.job_id, State.PROMPT), self._prompt_record(job))
+            prompt = self.store.load_stage(job.job_id, State.PROMPT)
+            write_prompt_record(prompt, self._prompt_record(job))
         return result
 
     def _plan_motion(self, job: JobRequest) -> StepResult:

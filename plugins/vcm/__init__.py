@@ -203,14 +203,13 @@ def run_train(args: argparse.Namespace) -> int:
     except (StageError, ValueError) as exc:
         print(f"mlmd train vcm: {exc}", file=sys.stderr)
         return 2
+    acc = metrics.get("validation", {}).get("accuracy", float("nan"))
     if heads:
-        acc = metrics.get("validation", {}).get("accuracy", float("nan"))
         print(
             f"pretrained on {len(tr)} activity videos, validated on {len(val)}: mean attribute "
             f"accuracy {acc:.3f}; backbone {args.out / 'backbone.pt'}"
         )
         return 0
-    acc = metrics.get("validation", {}).get("accuracy", float("nan"))
     print(
         f"trained on {len(tr)} videos, validated on {len(val)}: accuracy {acc:.3f}, "
         f"temperature {metrics['temperature']:.2f}; weights {args.out / 'vcm.pt'}"

@@ -14,7 +14,6 @@ fine-tunes a classifier from it (every weight but the head's).
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ import torch.nn.functional as F
 from mlmd.components import StageError
 
 from .model import TimeSformer, VcmConfig
+from .ship import sha256
 
 ATTRIBUTES_FILE = "attributes.json"
 BACKBONE_FORMAT = 1
@@ -164,7 +164,7 @@ def backbone_record(path: Path) -> dict:
     """What a classifier started from: the backbone file's sha256 and, from the metrics
     of the run that wrote it (beside it), that run's command, data and validation."""
     path = Path(path)
-    record: dict = {"file": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    record: dict = {"file": str(path), "sha256": sha256(path)}
     metrics = path.parent / "metrics.json"
     if metrics.is_file():
         run = json.loads(metrics.read_text())
