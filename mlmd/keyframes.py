@@ -49,11 +49,11 @@ class StillMoment:
     rgb: np.ndarray
 
 
-def _small(rgb: np.ndarray) -> np.ndarray:
+def _small(bgr: np.ndarray) -> np.ndarray:
     # Grey first (converting a whole contiguous frame is fast, copying a strided view is
     # not), then a Gaussian pyramid halves it without aliasing, then the area resize:
     # 16 ms for a 9 s demo's 88 samples, where striding the colour frame took 46.
-    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
     while min(grey.shape[:2]) >= 2 * SMALL:
         grey = cv2.pyrDown(grey)
     small = cv2.resize(grey, (SMALL, SMALL), interpolation=cv2.INTER_AREA)
@@ -88,14 +88,14 @@ def still_runs(motion: np.ndarray, threshold: float, min_len: int) -> list[tuple
 def find_key_frames(video: Path) -> list[StillMoment]:
     """START, the PAUSEs in order, and END of a demo video."""
     demo = decode(video)
-    small = [_small(f) for f in demo.frames]
+    small = [_small(f) for f in demo.bgr]
     motion = np.array([0.0] + [float(np.mean(np.abs(b - a))) for a, b in itertools.pairwise(small)])
     noise = float(np.percentile(motion[1:], 10)) if len(motion) > 2 else 0.0
     threshold = max(MIN_THRESHOLD, NOISE_FACTOR * noise)
     min_len = max(2, round(MIN_STILL_S * SAMPLE_FPS))
 
     def moment(k: int, kind: KeyFrameKind) -> StillMoment:
-        return StillMoment(demo.indices[k], demo.time_of(demo.indices[k]), kind, demo.frames[k])
+        return StillMoment(demo.indices[k], demo.time_of(demo.indices[k]), kind, demo.rgb(k))
 
     moments = [moment(0, KeyFrameKind.START)]
     last = small[0]

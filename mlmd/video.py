@@ -31,18 +31,27 @@ _decoding = threading.Lock()
 
 @dataclass(frozen=True)
 class DecodedDemo:
-    """RGB frames of a demo at the sample rate: ``indices[k]`` is the frame ``frames[k]``."""
+    """The frames of a demo at the sample rate, as the decoder gives them (BGR):
+    ``indices[k]`` is the frame ``bgr[k]``. Stages read a few of them in colour
+    (:meth:`rgb`) and the rest in grey, so the colour order is swapped only where read."""
 
     path: Path
     fps: float
     frame_count: int
     indices: tuple[int, ...]
-    frames: tuple[np.ndarray, ...]
+    bgr: tuple[np.ndarray, ...]
+
+    def rgb(self, k: int) -> np.ndarray:
+        """Sample ``k`` in RGB (a new array)."""
+        return cv2.cvtColor(self.bgr[k], cv2.COLOR_BGR2RGB)
+
+    def nearest_sample(self, index: int) -> int:
+        """The sample nearest to frame ``index``."""
+        return int(np.argmin(np.abs(np.asarray(self.indices) - index)))
 
     def nearest(self, index: int) -> np.ndarray:
-        """The decoded frame nearest to frame ``index``."""
-        k = int(np.argmin(np.abs(np.asarray(self.indices) - index)))
-        return self.frames[k]
+        """The decoded frame nearest to frame ``index``, in RGB."""
+        return self.rgb(self.nearest_sample(index))
 
     def time_of(self, index: int) -> float:
         return index / self.fps
@@ -103,7 +112,7 @@ class _Part:
 
 def _read(path: Path, start: int, stop: int | None, step: int, last: int, threads: int | None) -> _Part:
     """Frames ``start`` .. ``stop`` (exclusive; None: to the end) of a video, the samples
-    retrieved in RGB; with a ``stop``, also the frame there."""
+    retrieved (BGR); with a ``stop``, also the frame there."""
     params = [cv2.CAP_PROP_N_THREADS, threads] if threads else []
     cap = cv2.VideoCapture(str(path), cv2.CAP_ANY, params)
     part = _Part([], [], start)
@@ -116,11 +125,11 @@ def _read(path: Path, start: int, stop: int | None, step: int, last: int, thread
             if i == stop or wanted:
                 ok, bgr = cap.retrieve()
                 if ok and i == stop:
-                    part.next_frame = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                    part.next_frame = bgr
                     break
                 if ok:
                     part.indices.append(i)
-                    part.frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+                    part.frames.append(bgr)
             part.end += 1
     finally:
         cap.release()

@@ -35,7 +35,7 @@ def _same(decoded: video.DecodedDemo, reference: video._Part) -> bool:
     return (
         decoded.indices == tuple(reference.indices)
         and decoded.frame_count == reference.end
-        and all(np.array_equal(a, b) for a, b in zip(decoded.frames, reference.frames, strict=True))
+        and all(np.array_equal(a, b) for a, b in zip(decoded.bgr, reference.frames, strict=True))
     )
 
 
@@ -84,3 +84,18 @@ def test_a_short_demo_is_decoded_in_one_pass(tmp_path: Path, reads) -> None:
     path = _mp4(tmp_path / "demo.mp4", 50)
     assert _same(video.decode(path), _one_pass(path))
     assert reads[-1] == (0, None) and len(reads) == 2  # the reference's and decode's own
+
+
+def test_samples_are_read_in_rgb_where_a_stage_asks_for_colour(tmp_path: Path) -> None:
+    path = tmp_path / "blue.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (64, 64))
+    for _ in range(40):
+        writer.write(np.full((64, 64, 3), (200, 40, 30), np.uint8))  # BGR: blue
+    writer.release()
+    video._decode.cache_clear()
+    decoded = video.decode(path)
+    blue = decoded.rgb(0).reshape(-1, 3).mean(axis=0)
+    assert blue[2] > 150 and blue[0] < 80  # RGB order: blue last
+    assert np.array_equal(decoded.nearest(decoded.indices[-1] + 1), decoded.rgb(len(decoded.indices) - 1))
+    assert np.array_equal(decoded.rgb(0), cv2.cvtColor(decoded.bgr[0], cv2.COLOR_BGR2RGB))
+    video._decode.cache_clear()
