@@ -323,3 +323,24 @@ def test_ik_solves_a_near_target_with_its_yaw_by_newton_steps_and_the_rest_by_sn
     assert newton.solve(below, None, seed) is not None
     assert newton.solve(below, 0.3, seed, accept=lambda q: q[0] > 5.0) is None
     assert newton.newton_solves == 2 and newton.solves >= 3
+
+
+@pytest.mark.parametrize("name", ["round", "flower", "square", "letter_g"])
+def test_a_part_is_checked_as_a_polygon_of_few_vertices_around_its_hull(name):
+    import cv2
+    from mlmd_plugins.drake.cell import COLLISION_HULL_VERTICES, covering_outline
+
+    from mlmd.shapes import shape_of
+
+    outline = shape_of(name).outline
+    hull = cv2.convexHull(outline.astype(np.float32)).reshape(-1, 2).astype(float)
+    cover = covering_outline(outline)
+    assert len(cover) <= COLLISION_HULL_VERTICES
+    if len(hull) <= COLLISION_HULL_VERTICES:  # few vertices already: the hull itself
+        np.testing.assert_allclose(cover, hull)
+    # every point of the outline lies inside the cover (conservative) ...
+    inside = [cv2.pointPolygonTest(cover.astype(np.float32), (float(x), float(y)), True) for x, y in outline]
+    assert min(inside) >= -1e-6
+    # ... and the cover hugs the hull: no corner of it a millimetre outside
+    gap = [-cv2.pointPolygonTest(hull.astype(np.float32), (float(x), float(y)), True) for x, y in cover]
+    assert max(gap) < 0.001

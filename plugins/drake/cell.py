@@ -5,7 +5,8 @@ Objects are rebuilt in the robot base frame from the catalogue (:mod:`mlmd.shape
 * a dragged object is its outline extruded from what it stands on (a container's floor
   under its centre, or the table) up to its top face, ``DetectedObject.position`` being
   the top face's centre (:func:`mlmd.standing.standing_heights`); collision uses the outline's convex
-  hull;
+  hull, or where that has many vertices a polygon of at most ``COLLISION_HULL_VERTICES``
+  around it (:func:`covering_outline`);
 * a container (base object; the detector reports height 0 for these) is an open tray:
   a floor ``CONTAINER_FLOOR_M`` thick and four walls of the catalogue height, ``wall``
   thick, around its footprint's bounding rectangle.
@@ -16,9 +17,11 @@ per job and are handed to the collision checker as added shapes (:func:`object_p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from mlmd_plugins.drake.robot import RobotHandles, add_irb120
 from pydrake.geometry import Box, Convex, Shape
@@ -35,6 +38,12 @@ from mlmd.shapes import shape_of
 #: the floor of a container tray; parts placed in a container rest on top of it.
 CONTAINER_FLOOR_M = shape_of("white_container").floor  # the catalogue's floor thickness
 TABLE_THICKNESS_M = 0.05
+#: A convex shape added to the collision checker costs about 0.7 ms plus 0.06 ms a
+#: vertex here (a round part's 48-gon hull 3.4 ms, a 12-gon 1.3), and a plan adds each
+#: object again wherever it is put down. Cut to this many vertices, the covering polygon
+#: (:func:`covering_outline`) lies at most 0.9 mm outside a round part's hull, 0.4 mm
+#: outside a flower's; the checker pads the environment by 4 mm besides.
+COLLISION_HULL_VERTICES = 12
 
 
 @dataclass(frozen=True)
@@ -90,8 +99,69 @@ def object_parts(
             Part(f"{name}_{i}", s, RigidTransform(R, [x, y, bottom]) @ X)
             for i, (s, X) in enumerate(container_pieces(shape))
         ]
-    solid = extruded(shape, 0.0, height, name)
+    solid = collision_solid(shape, 0.0, height, name)
     return [Part(name, solid, RigidTransform(R, [x, y, bottom]))]
+
+
+def collision_solid(shape: CatalogueShape, z0: float, z1: float, label: str) -> Convex:
+    """What the planner checks a part as: :func:`extruded` of its :func:`covering_outline`."""
+    outline = covering_outline(shape.outline)
+    return extruded(dataclasses.replace(shape, outline=outline), z0, z1, label)
+
+
+def covering_outline(outline: np.ndarray, most: int = COLLISION_HULL_VERTICES) -> np.ndarray:
+    """The convex hull of ``outline`` (N, 2), with at most ``most`` vertices: while it has
+    more, the edge whose removal grows it least is dropped, its neighbours extended to
+    meet. The result contains the hull, so a collision check against it is conservative."""
+    key = (outline.tobytes(), outline.shape, most)
+    if key not in _covers:
+        hull = cv2.convexHull(outline.astype(np.float32), clockwise=False).reshape(-1, 2)
+        _covers[key] = _drop_edges(hull.astype(float), most)
+    return _covers[key].copy()
+
+
+_covers: dict[tuple, np.ndarray] = {}
+
+
+def _drop_edges(poly: np.ndarray, most: int) -> np.ndarray:
+    """A convex polygon (counter-clockwise) cut down to ``most`` vertices by edge removal."""
+    poly = [np.asarray(v) for v in poly]
+    while len(poly) > most:
+        best = None
+        n = len(poly)
+        for i in range(n):  # edge i runs from poly[i] to poly[i + 1]
+            a, b, c, d = poly[i - 1], poly[i], poly[(i + 1) % n], poly[(i + 2) % n]
+            meet = _meet(a, b, c, d)  # where the edges before and after edge i meet
+            if meet is None:
+                continue
+            edge = c - b
+            growth = abs(_cross(edge, meet - b)) / float(np.linalg.norm(edge))
+            if best is None or growth < best[0]:
+                best = (growth, i, meet)
+        if best is None:
+            break
+        _, i, meet = best
+        poly[i] = meet
+        del poly[(i + 1) % n]
+    return np.array(poly)
+
+
+def _meet(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray | None:
+    """Where line a->b, continued past b, meets line d->c, continued past c; None when
+    they do not meet on that side (the polygon would open)."""
+    r, s = b - a, c - d
+    denom = _cross(r, s)
+    if abs(denom) < 1e-15:
+        return None
+    t = _cross(d - a, s) / denom
+    u = _cross(d - a, r) / denom
+    if t < 1.0 or u < 1.0:
+        return None
+    return a + t * r
+
+
+def _cross(p: np.ndarray, q: np.ndarray) -> float:
+    return float(p[0] * q[1] - p[1] * q[0])
 
 
 def extruded(shape: CatalogueShape, z0: float, z1: float, label: str) -> Convex:

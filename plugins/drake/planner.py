@@ -29,7 +29,13 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from mlmd_plugins.drake.cell import PAYLOAD_BODY, build_robot_diagram, extruded, object_parts, surface_below
+from mlmd_plugins.drake.cell import (
+    PAYLOAD_BODY,
+    build_robot_diagram,
+    collision_solid,
+    object_parts,
+    surface_below,
+)
 from mlmd_plugins.drake.ik import TcpIk
 from mlmd_plugins.drake.paths import connect
 from mlmd_plugins.drake.robot import home, joint_limits, speed_limits
@@ -228,7 +234,9 @@ class _Job:
         position, yaw = self.where[i]
         X_WO = RigidTransform(RotationMatrix.MakeZRotation(yaw), position)
         X_FO = self.p.flange_pose(q_grasp).inverse() @ X_WO
-        solid = extruded(shape_of(obj.class_name), CARRY_MARGIN_M - self.heights[i], 0.0, f"carried_{i}")
+        solid = collision_solid(
+            shape_of(obj.class_name), CARRY_MARGIN_M - self.heights[i], 0.0, f"carried_{i}"
+        )
         self.p.checker.AddCollisionShapeToBody("carried", self.p.payload, solid, X_FO)
         return self.p.tcp_pose(q_grasp).inverse() @ X_WO
 
