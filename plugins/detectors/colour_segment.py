@@ -119,33 +119,37 @@ def table_model(image: np.ndarray, block: int = 16) -> TableModel:
         resid = target - basis @ coef
         spread = 1.4826 * float(np.median(np.abs(resid[good]))) + 0.02
         good = good & (np.abs(resid) < 3 * spread)
-    # evaluate the surface per pixel
+    # evaluate the surface per pixel: the terms of one coordinate along a row or column,
+    # only the cross term over the whole image (0.6 ms, where a grid of each took 2.5)
     pu = (np.arange(w, dtype=np.float32) + 0.5) / w - 0.5
     pv = (np.arange(h, dtype=np.float32) + 0.5) / h - 0.5
-    PU, PV = np.meshgrid(pu, pv)
     c = coef.astype(np.float32)
-    surface = np.exp(c[0] + c[1] * PU + c[2] * PV + c[3] * PU * PU + c[4] * PU * PV + c[5] * PV * PV)
+    exponent = np.outer(c[4] * pv, pu)
+    exponent += (c[0] + c[1] * pu + c[3] * pu * pu)[None, :]
+    exponent += (c[2] * pv + c[5] * pv * pv)[:, None]
+    surface = cv2.exp(exponent)
     grey_cells = flat[good] if good.any() else flat
     grey = float(np.median(grey_cells @ np.array([0.299, 0.587, 0.114])))
     return TableModel(direction.astype(np.float32), surface.astype(np.float32), grey)
 
 
 def _median_last(values: np.ndarray) -> np.ndarray:
-    """``np.median`` over the last, contiguous axis (what np.median does, without its copy
-    of a strided axis: a quarter of the table model's time)."""
+    """``np.median`` over the last, contiguous axis. Sorting the short rows (numpy's SIMD
+    sort) is faster than partitioning them: 0.5 ms for a frame's 4800 blocks, against 3.8."""
     k = values.shape[-1]
-    middle = np.partition(values, [(k - 1) // 2, k // 2], axis=-1)[..., (k - 1) // 2 : k // 2 + 1]
+    middle = np.sort(values, axis=-1)[..., (k - 1) // 2 : k // 2 + 1]
     return np.mean(middle, axis=-1)
 
 
 def relative_to(image: np.ndarray, direction: np.ndarray, level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(ratio, chroma) of every pixel against a colour ``direction`` of brightness ``level``."""
+    # OpenCV's per-pixel arithmetic, the same numbers as numpy's in 2 ms against 5
     shape = image.shape[:2]
     along = cv2.transform(image, direction.reshape(1, 3).astype(np.float32)).reshape(shape)
-    power = cv2.transform(image * image, np.ones((1, 3), np.float32)).reshape(shape)
-    chroma = np.sqrt(np.maximum(power - along * along, 0.0))
-    level = np.maximum(level, 1.0)
-    return along / level, chroma / level
+    power = cv2.transform(cv2.multiply(image, image), np.ones((1, 3), np.float32)).reshape(shape)
+    chroma = cv2.sqrt(cv2.max(cv2.subtract(power, cv2.multiply(along, along)), 0.0))
+    level = cv2.max(level, 1.0)
+    return cv2.divide(along, level), cv2.divide(chroma, level)
 
 
 def _touches_border(stats_row: np.ndarray, w: int, h: int) -> bool:
