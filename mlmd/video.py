@@ -5,12 +5,7 @@ decoded to reach the next, and seeking decodes from the previous key frame), and
 stages read the same demo: the classifier (a frame per uniform segment) and the key-frame
 finder (the still moments). So the demo is walked once, with ``grab()`` for every frame
 and ``retrieve()`` only for the samples, and the result is kept for the next stage of the
-same job. The sample rate is about 7 a second (every ``round(fps / 7)``-th frame): every
-wanted frame lies within two frames (80 ms at 25 fps) of a sample, and a still moment of
-the operator's protocol spans several. Each sample costs about 1 ms of a job's CPU
-(retrieving it, shrinking it for the key-frame finder); against 10 a second, the bench's
-600 demos kept as many of their true pauses (495 of 542 against 488) with fewer false
-ones, in 30% fewer samples.
+same job. A sample rate of 10 per second puts every wanted frame within 50 ms of a sample.
 On a machine of two cores or more the demo is decoded in two halves at once, each by its
 own decoder, and the halves are checked to join exactly (else it is decoded in one pass).
 """
@@ -29,7 +24,7 @@ import numpy as np
 
 from mlmd.components import StageError
 
-SAMPLE_FPS = 7.0
+SAMPLE_FPS = 10.0
 #: held while a demo is decoded: a second caller waits for it and takes it from the cache
 _decoding = threading.Lock()
 

@@ -62,9 +62,9 @@ def test_a_demo_decoded_in_parts_is_the_demo_decoded_in_one(tmp_path: Path, read
     decoded = video.decode(path)
     assert _same(decoded, reference)
     assert decoded.frame_count == 200 and decoded.indices[-1] == 199  # the last frame, always
-    assert all(i % 4 == 0 for i in decoded.indices[:-1])  # 7.5 samples a second at 30 fps
+    assert all(i % 3 == 0 for i in decoded.indices[:-1])  # 10 samples a second at 30 fps
     if (os.cpu_count() or 1) >= 2:
-        assert reads == [(0, 100), (100, None)]  # two parts, joined at a sample
+        assert reads == [(0, 99), (99, None)]  # two parts, joined at a sample
 
 
 def test_a_seek_that_lands_off_is_caught_and_the_demo_decoded_in_one(

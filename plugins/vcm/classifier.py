@@ -182,7 +182,7 @@ class VcmClassifier(Component):
 
     def job_clip(self, demo: Demo) -> np.ndarray:
         """A job's clip from the demo as the core decodes it once for all stages
-        (:mod:`mlmd.video`, frames within two frames of each segment's middle): the key-frame
+        (:mod:`mlmd.video`, frames within 50 ms of each segment's middle): the key-frame
         finder of the same job then decodes nothing again."""
         from mlmd.video import decode
 
