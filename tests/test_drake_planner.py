@@ -145,6 +145,26 @@ def test_clearance_is_independently_verified_with_the_world_of_each_phase(planne
     assert plan.checks["min_clearance_m"] <= min(gaps) + 1e-9
 
 
+def test_a_clearance_below_its_bound_is_exact_and_one_above_it_says_so(planner, cell):
+    # the planner asks Drake only for pairs nearer than the plan's smallest gap so far
+    scene = scene_of(
+        cell,
+        [
+            make_object(cell, "white_container", 0.45, 0.12, 0.3),
+            make_object(cell, "hexagon", 0.38, -0.12, 0.5),
+        ],
+    )
+    plan = planner.plan(into_containers(scene), scene)
+    from mlmd_plugins.drake.planner import _Job
+
+    job = _Job(planner, scene)
+    for q in plan.moves()[0].trajectory.positions[::5]:
+        full = job._clearance(q)
+        for bound in (0.5 * full, full, 1.5 * full):
+            bounded = job._clearance(q, bound)
+            assert bounded == pytest.approx(full, abs=1e-12) if full < bound else bounded >= bound
+
+
 def test_gripper_commands_follow_the_descent(planner, cell):
     scene = scene_of(
         cell,

@@ -468,9 +468,12 @@ class _Job:
         up to the influence distance, or a number >= ``bound`` when it is not below it.
         Drake reports environment gaps less the padding, so its smallest distance is a
         lower bound; sorting out which are environment gaps is most of the cost, and only
-        worth it when that bound is below ``bound``."""
+        worth it when that bound is below ``bound``. For the same reason only the pairs
+        nearer than ``bound`` need measuring at all: Drake is asked for those alone, which
+        on a plan's later samples (the bound is then the plan's smallest gap so far) skips
+        most of its distance queries."""
         o = self.p.options
-        c = self.p.checker.CalcRobotClearance(q, o.clearance_influence_m)
+        c = self.p.checker.CalcRobotClearance(q, min(o.clearance_influence_m, bound))
         d = c.distances()
         if not len(d):
             return o.clearance_influence_m
