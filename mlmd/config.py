@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from mlmd.model import CameraIntrinsics, Category, Pose
@@ -113,10 +114,14 @@ class WorkspaceConfig:
                 raise Invalid(key, f"expected [min, max] with min < max, got [{lo}, {hi}]")
 
     def contains(self, point: tuple[float, float, float] | Any, margin: float = 0.0) -> bool:
-        return all(
-            lo - margin <= float(v) <= hi + margin
-            for v, (lo, hi) in zip(point, (self.x, self.y, self.z), strict=True)
-        )
+        return not self.outside(np.asarray(point, dtype=float).reshape(1, 3), margin).size
+
+    def outside(self, points: Any, margin: float = 0.0) -> np.ndarray:
+        """Indices of the (N, 3) ``points`` outside the box grown by ``margin``, in order."""
+        lo = np.array([self.x[0], self.y[0], self.z[0]]) - margin
+        hi = np.array([self.x[1], self.y[1], self.z[1]]) + margin
+        points = np.asarray(points, dtype=float)
+        return np.flatnonzero(np.any((points < lo) | (points > hi), axis=1))
 
 
 @dataclass(frozen=True)

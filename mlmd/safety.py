@@ -179,9 +179,7 @@ def _check_workspace(where: str, move: Move, n: int, cell: CellConfig) -> list[s
     if not np.all(np.isfinite(tcp)):
         return [f"{where}: tcp_positions hold NaN or infinity"]
     ws = cell.workspace
-    lo = np.array([ws.x[0], ws.y[0], ws.z[0]]) - WORKSPACE_MARGIN_M
-    hi = np.array([ws.x[1], ws.y[1], ws.z[1]]) + WORKSPACE_MARGIN_M
-    bad = np.flatnonzero(np.any((tcp < lo) | (tcp > hi), axis=1))
+    bad = ws.outside(tcp, WORKSPACE_MARGIN_M)
     if not bad.size:
         return []
     k = int(bad[0])

@@ -489,13 +489,13 @@ class _Job:
         times, positions = time_polyline(waypoints, p.vmax, p.amax, o.sample_dt_s)
         t1 = time.perf_counter()
         tcp = p.tcp_positions(positions)
-        ws = self.cell.workspace
-        for k, point in enumerate(tcp):
-            if not ws.contains(point, 1e-3):
-                where = "({:.3f}, {:.3f}, {:.3f}) m".format(*point)
-                raise self._fail(
-                    index, phase, step, f"the TCP leaves the workspace at {where} (t = {times[k]:.2f} s)"
-                )
+        outside = self.cell.workspace.outside(tcp, 1e-3)
+        if outside.size:
+            k = int(outside[0])
+            where = "({:.3f}, {:.3f}, {:.3f}) m".format(*tcp[k])
+            raise self._fail(
+                index, phase, step, f"the TCP leaves the workspace at {where} (t = {times[k]:.2f} s)"
+            )
         for q in positions:
             self.min_clearance = min(self.min_clearance, self._clearance(q, self.min_clearance))
         self.timings["timing_s"] += t1 - t0
