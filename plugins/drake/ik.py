@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 from mlmd_plugins.drake.robot import RobotHandles
@@ -98,20 +98,18 @@ class TcpIk:
     ) -> np.ndarray | None:
         """A configuration putting the TCP at ``position`` pointing down (at ``yaw`` if
         given), near ``seed``, within limits, for which ``accept`` holds; None if none found."""
-        seeds = [np.clip(seed, self.lower, self.upper)]
-        seeds += [self.home] if self.home is not None else []
-        seeds += [self.rng.uniform(self.lower, self.upper) for _ in range(self.restarts)]
+        seed = np.clip(seed, self.lower, self.upper)
         started = time.perf_counter()
         if yaw is not None:
-            q = self._newton(np.asarray(position, float), yaw, seeds[0])
+            q = self._newton(np.asarray(position, float), yaw, seed)
             if q is not None and accept(q):
                 self.targets.append((True, time.perf_counter() - started))
                 return q
-        for start in seeds:
+        for start in self._starts(seed):
             t0 = time.perf_counter()
-            q = self._solve_once(np.asarray(position, float), yaw, start, seeds[0])
+            q = self._solve_once(np.asarray(position, float), yaw, start, seed)
             if q is not None:
-                q = nearest_turn(q, seeds[0], self.lower, self.upper)
+                q = nearest_turn(q, seed, self.lower, self.upper)
             self.solves += 1
             self.solve_time_s += time.perf_counter() - t0
             if q is not None and accept(q):
@@ -119,6 +117,15 @@ class TcpIk:
                 return q
         self.targets.append((False, time.perf_counter() - started))
         return None
+
+    def _starts(self, seed: np.ndarray) -> Iterator[np.ndarray]:
+        """Where SNOPT starts, in turn: the seed, the home posture, random configurations
+        (drawn only when reached: most targets are solved from the seed)."""
+        yield seed
+        if self.home is not None:
+            yield self.home
+        for _ in range(self.restarts):
+            yield self.rng.uniform(self.lower, self.upper)
 
     def _newton(self, position: np.ndarray, yaw: float, seed: np.ndarray) -> np.ndarray | None:
         """The configuration putting the TCP exactly at ``position`` pointing down at
