@@ -18,11 +18,11 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import Executor, Future, ThreadPoolExecutor, wait
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import structlog
@@ -68,7 +68,7 @@ MAX_DETECT_THREADS = 4
 
 
 def observe_demo(
-    demo: Demo, detector: Any, capture: SceneCapture, pauses: bool = True, pool: Executor | None = None
+    demo: Demo, detector: Any, capture: SceneCapture, pauses: bool = True, pool: Detections | None = None
 ) -> ObservedDemo:
     """Find the demo's key frames and detect objects in each, through the cell camera;
     with ``pauses`` False only START and END are detected and the PAUSE frames are kept
@@ -93,7 +93,7 @@ def observe_demo(
 
 
 def read_pauses(
-    observed: ObservedDemo, detector: Any, capture: SceneCapture, pool: Executor | None = None
+    observed: ObservedDemo, detector: Any, capture: SceneCapture, pool: Detections | None = None
 ) -> ObservedDemo:
     """``observed`` with its unread PAUSE frames detected, in time order among the rest."""
     if not observed.unread:
@@ -103,24 +103,52 @@ def read_pauses(
 
 
 def _detected(
-    frames: Sequence[KeyFrame], detector: Any, capture: SceneCapture, pool: Executor | None
+    frames: Sequence[KeyFrame], detector: Any, capture: SceneCapture, pool: Detections | None
 ) -> tuple[KeyFrame, ...]:
     """Key frames with the objects the detector finds in each, seen through the cell camera
     with no depth (so located on the table plane)."""
     k = capture.intrinsics
     no_depth = np.zeros((k.height, k.width), np.uint16)
     views = [SceneCapture(f.image, no_depth, k, capture.camera_pose, capture.captured_at) for f in frames]
-    scenes = pool.map(detector.detect, views) if pool is not None else map(detector.detect, views)
+    scenes = pool.map(views) if pool is not None else [detector.detect(v) for v in views]
     return tuple(replace(f, objects=sc.objects) for f, sc in zip(frames, scenes, strict=True))
 
 
-def detection_pool(detector: Any) -> ThreadPoolExecutor | None:
+class Detections(Protocol):
+    """Somewhere several captures are detected at once: the detector's own (its
+    ``detections()``, e.g. worker processes) or the runner's threads."""
+
+    def submit(self, capture: SceneCapture) -> Any:
+        """Start detecting ``capture``; what it returns has ``result() -> DetectedScene``."""
+
+    def map(self, captures: Sequence[SceneCapture]) -> list[DetectedScene]:
+        """Every capture detected, in the order given."""
+
+
+class ThreadDetections:
+    """:class:`Detections` on threads of this process, for a ``thread_safe`` detector."""
+
+    def __init__(self, detector: Any, threads: int) -> None:
+        self.detector = detector
+        self.executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="detect")
+
+    def submit(self, capture: SceneCapture) -> Future[DetectedScene]:
+        return self.executor.submit(self.detector.detect, capture)
+
+    def map(self, captures: Sequence[SceneCapture]) -> list[DetectedScene]:
+        return list(self.executor.map(self.detector.detect, captures))
+
+    def shutdown(self) -> None:
+        self.executor.shutdown()
+
+
+def detection_pool(detector: Any) -> ThreadDetections | None:
     """Threads for detecting a job's captures at once, when the detector allows it
     (``thread_safe = True``) and the machine has more than one core."""
     cores = os.cpu_count() or 1
     if not getattr(detector, "thread_safe", False) or cores < 2:
         return None
-    return ThreadPoolExecutor(max_workers=min(cores, MAX_DETECT_THREADS), thread_name_prefix="detect")
+    return ThreadDetections(detector, min(cores, MAX_DETECT_THREADS))
 
 
 def reads_pauses(reader: Any) -> bool:
@@ -130,8 +158,14 @@ def reads_pauses(reader: Any) -> bool:
 
 
 @contextmanager
-def detecting(detector: Any) -> Iterator[ThreadPoolExecutor | None]:
-    """A :func:`detection_pool` for the captures of one stage, shut down after it."""
+def detecting(detector: Any) -> Iterator[Detections | None]:
+    """Where the captures of one stage are detected at once: the detector's own
+    ``detections()`` when it offers them (it keeps them), else a :func:`detection_pool`,
+    shut down after the stage."""
+    own = getattr(detector, "detections", lambda: None)()
+    if own is not None:
+        yield own
+        return
     pool = detection_pool(detector)
     try:
         yield pool
@@ -376,7 +410,7 @@ class JobRunner:
         demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
         with detecting(detector) as pool:
             # the scene and the demo's key frames are independent captures: side by side
-            scene_job = pool.submit(detector.detect, capture) if pool is not None else None
+            scene_job = pool.submit(capture) if pool is not None else None
             observed = observe_demo(demo, detector, capture, False, pool)
             scene = scene_job.result() if scene_job is not None else detector.detect(capture)
         return scene, observed

@@ -151,8 +151,10 @@ def test_a_thread_safe_detector_reads_the_key_frames_side_by_side_in_order(tmp_p
     pool = detection_pool(detector)
     if pool is None:
         pytest.skip("one core: no pool")
-    with pool:
+    try:
         observed = observe_demo(demo, detector, capture, pool=pool)
+    finally:
+        pool.shutdown()
     assert [f.index for f in observed.key_frames] == [f.index for f in serial.key_frames]
     marks = [frame.objects[0] for frame in observed.key_frames]
     assert len(set(marks)) == len(marks)  # the frames differ...

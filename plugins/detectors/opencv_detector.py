@@ -23,6 +23,10 @@ Settings (``stages.detector.settings`` in the cell config), all optional:
 ``colour_chroma`` (0.28), ``colour_light_ratio`` (1.3), ``colour_dark_ratio`` (0.65)
     captures without depth only: what differs from the table in colour, brightness
     above or below it (see :mod:`.colour_segment`).
+``workers`` (auto)
+    processes that detect a job's captures side by side (:mod:`.workers`), started when
+    the detector is activated; ``auto`` is one a core (at most 4) on a machine of two
+    cores or more, else 0; 0 detects on threads of the daemon's own process.
 
 A capture without depth (a demonstration's key frame) is segmented by colour instead,
 its objects placed on the table plane at their catalogue heights (:mod:`.colour_detect`).
@@ -30,7 +34,11 @@ its objects placed on the table plane at their catalogue heights (:mod:`.colour_
 
 from __future__ import annotations
 
+import dataclasses
+import os
 from collections.abc import Mapping
+
+import structlog
 
 from mlmd.components import Component, ComponentContext
 from mlmd.config import ConfigError
@@ -41,6 +49,16 @@ from .categories import category_of
 from .settings import SettingsReader
 
 DEFAULT_APPEARANCE = {"white_container": "light", "black_container": "dark"}
+#: at most this many detector worker processes
+MAX_WORKERS = 4
+
+log = structlog.get_logger("mlmd.detectors.opencv")
+
+
+def auto_workers() -> int:
+    """One worker a core, at most MAX_WORKERS; none on one core (nothing to gain)."""
+    cores = os.cpu_count() or 1
+    return min(cores, MAX_WORKERS) if cores >= 2 else 0
 
 
 class OpenCVDetector(Component):
@@ -50,7 +68,9 @@ class OpenCVDetector(Component):
 
     def __init__(self, context: ComponentContext) -> None:
         self.cell = context.cell
+        self.context = context
         read = SettingsReader(context, "stages.detector.settings")
+        self.workers = read.count_or_auto("workers", auto_workers())
         self.geometry = geometry.Settings(min_height=read.number("min_height_mm", 5.0, low=0.5) / 1000.0)
         self.light_threshold = read.number("light_threshold", 1.0, low=0.0)
         self.min_score = read.number("min_score", 0.0, low=0.0, high=1.0)
@@ -68,6 +88,7 @@ class OpenCVDetector(Component):
         read.done()
         self.templates: list = []
         self.colour_templates: list = []
+        self._workers = None  # the DetectorWorkers once activated with workers
 
     def configure(self) -> None:
         from .shape_features import build_templates
@@ -90,11 +111,36 @@ class OpenCVDetector(Component):
 
     def activate(self) -> None:
         """Compute the camera's per-pixel rays on the table plane now: 0.5 s, which the
-        first job after a start would otherwise spend in DETECT (they are kept after)."""
+        first job after a start would otherwise spend in DETECT (they are kept after).
+        Then start the worker processes, if any; should they fail to start, captures are
+        detected on threads here."""
         camera = self.cell.camera
         geometry.camera_maps(
             camera.intrinsics.intrinsics(), camera.pose.pose(), float(self.cell.table.height)
         )
+        if self.workers and self._workers is None:
+            from .workers import DetectorWorkers
+
+            # a worker's own detector detects in its process: it has no workers itself
+            own = dataclasses.replace(self.context, settings={**self.context.settings, "workers": 0})
+            workers = DetectorWorkers(OpenCVDetector, own, self.workers, self)
+            try:
+                workers.start()
+            except Exception as exc:  # no processes here: threads still detect
+                workers.close()
+                log.warning("detector_workers_not_started", error=str(exc))
+                return
+            self._workers = workers
+
+    def deactivate(self) -> None:
+        workers, self._workers = self._workers, None
+        if workers is not None:
+            workers.close()
+
+    def detections(self):
+        """Where the runner detects several captures at once: the worker processes, once
+        started (None: on threads)."""
+        return self._workers
 
     def _pixel(self) -> float:
         """What one image pixel spans (m) on a face 2 cm above the table, below the camera."""

@@ -35,6 +35,14 @@ class SettingsReader:
             raise ConfigError(self.file, self._key(key), f"expected an integer, got {value}")
         return int(value)
 
+    def count_or_auto(self, key: str, auto: int) -> int:
+        """A count >= 0, or ``auto`` (the default) for the given one."""
+        value = self.settings.get(key, "auto")
+        if value == "auto":
+            self.used.add(key)
+            return auto
+        return self.integer(key, auto, low=0)
+
     def text(self, key: str, default: str | None) -> str | None:
         self.used.add(key)
         value = self.settings.get(key, default)

@@ -1,0 +1,84 @@
+"""The opencv detector's worker processes: the same objects as in-process, a lost worker
+costs no capture, and the runner detects in them when the detector offers them."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import pytest
+from mlmd_plugins.detectors.opencv_detector import OpenCVDetector, auto_workers
+
+from mlmd.components import ComponentContext
+from mlmd.config import ConfigError
+from mlmd.runner import detecting
+from tests.test_detect_colour import depthless
+from tests.test_detect_opencv import ALL_CLASSES
+from tests.test_detect_scenes import draw_scene, sim_cell
+
+
+def _detector(workers) -> OpenCVDetector:
+    d = OpenCVDetector(ComponentContext(sim_cell(), {"workers": workers}, Path("/tmp"), "opencv"))
+    d.configure()
+    return d
+
+
+@pytest.fixture(scope="module")
+def working():
+    """A detector with two worker processes, started once for these tests."""
+    d = _detector(2)
+    d.activate()
+    yield d
+    d.deactivate()
+
+
+def _summary(scene):
+    return [(o.class_name, o.category, tuple(o.position), o.yaw, o.score) for o in scene.objects]
+
+
+def test_workers_find_what_this_process_finds(working) -> None:
+    captures = [draw_scene(ALL_CLASSES), depthless(draw_scene(ALL_CLASSES[:5])), draw_scene(ALL_CLASSES[5:])]
+    pool = working.detections()
+    assert pool is not None
+    scenes = pool.map(captures)
+    assert [s.capture for s in scenes] == captures  # each scene holds its own capture...
+    for capture, scene in zip(captures, scenes, strict=True):  # ...and the objects found here
+        assert _summary(scene) == _summary(working.detect(capture))
+    assert len(scenes[0].objects) == len(ALL_CLASSES)
+
+
+def test_a_lost_worker_costs_no_capture(working) -> None:
+    pool = working.detections()
+    capture = draw_scene(ALL_CLASSES[:4])
+    expected = _summary(working.detect(capture))
+    # kill every worker: the capture sent to the broken pool is detected in this process
+    for pid in list(pool._pool._processes):
+        os.kill(pid, signal.SIGKILL)
+    assert _summary(pool.submit(capture).result()) == expected
+    # and the next capture goes to a new pool of workers
+    again = pool.submit(capture)
+    assert _summary(again.result()) == expected and pool._pool is not None
+
+
+def test_the_runner_detects_in_the_detectors_own_workers(working) -> None:
+    with detecting(working) as pool:
+        assert pool is working.detections()
+    assert working.detections() is not None  # the runner does not stop them
+
+
+def test_no_workers_detects_on_threads_here() -> None:
+    d = _detector(0)
+    d.activate()
+    assert d.detections() is None
+    with detecting(d) as pool:  # the runner's own threads (the detector is thread-safe)
+        assert pool is None or type(pool).__name__ == "ThreadDetections"
+
+
+def test_workers_setting_is_checked_and_auto_is_one_a_core() -> None:
+    with pytest.raises(ConfigError, match=r"stages\.detector\.settings\.workers"):
+        _detector(-1)
+    with pytest.raises(ConfigError, match="workers"):
+        _detector("many")
+    assert _detector("auto").workers == auto_workers()
+    assert auto_workers() == (min(os.cpu_count() or 1, 4) if (os.cpu_count() or 1) >= 2 else 0)
