@@ -82,3 +82,27 @@ def test_workers_setting_is_checked_and_auto_is_one_a_core() -> None:
         _detector("many")
     assert _detector("auto").workers == auto_workers()
     assert auto_workers() == (min(os.cpu_count() or 1, 4) if (os.cpu_count() or 1) >= 2 else 0)
+
+
+def test_a_script_without_a_main_guard_runs_once_however_many_workers(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    script = tmp_path / "script.py"
+    script.write_text(
+        "print('SCRIPT RUN', flush=True)\n"
+        "from pathlib import Path\n"
+        "from mlmd_plugins.detectors.opencv_detector import OpenCVDetector\n"
+        "from mlmd.components import ComponentContext\n"
+        "from tests.test_detect_scenes import Prism, draw_scene, sim_cell\n"
+        "d = OpenCVDetector(ComponentContext(sim_cell(), {'workers': 2}, Path('/tmp'), 'opencv'))\n"
+        "d.configure()\n"
+        "d.activate()\n"
+        "print('FOUND', len(d.detections().map([draw_scene([Prism('square', 0.4, 0.0, 0.3)])])[0].objects))\n"
+        "d.deactivate()\n"
+    )
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("SCRIPT RUN") == 1 and "FOUND 1" in out.stdout

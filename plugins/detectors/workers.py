@@ -15,11 +15,14 @@ is detected in this process, and the pool is started afresh for the next.
 
 from __future__ import annotations
 
+import importlib.machinery
 import multiprocessing
+import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import structlog
@@ -53,6 +56,24 @@ def _objects(capture: SceneCapture) -> tuple[DetectedObject, ...]:
 
 def _ready() -> bool:
     return _detector is not None
+
+
+@contextmanager
+def _main_not_rerun() -> Iterator[None]:
+    """While workers are spawned: a spawned process first runs the parent's main script
+    again (multiprocessing's "safe importing of main"), unless that was run as a module.
+    The workers need nothing from it, and a script without a ``__main__`` guard (a user's
+    own, activating a cell's components) would run itself once more in every worker; so
+    the script is presented as a module named ``__main__``, which is not re-run."""
+    main = sys.modules["__main__"]
+    hidden = getattr(main, "__spec__", None) is None
+    if hidden:
+        main.__spec__ = importlib.machinery.ModuleSpec("__main__", None)
+    try:
+        yield
+    finally:
+        if hidden:
+            main.__spec__ = None
 
 
 @dataclass
@@ -99,7 +120,8 @@ class DetectorWorkers:
             else:
                 return
         # one readiness check per worker, submitted together, keeps every worker busy once
-        checks = [pool.submit(_ready) for _ in range(self.workers)]
+        with _main_not_rerun():  # a submit spawns a worker while none is idle
+            checks = [pool.submit(_ready) for _ in range(self.workers)]
         if not all(check.result() for check in checks):
             raise RuntimeError("a detector worker did not start")
 
@@ -118,7 +140,8 @@ class DetectorWorkers:
                 self._pool = self._spawn()
             pool = self._pool
         try:
-            future = pool.submit(_objects, capture)
+            with _main_not_rerun():
+                future = pool.submit(_objects, capture)
         except BrokenProcessPool:
             future = Future()
             future.set_exception(BrokenProcessPool("the detector workers were lost"))
