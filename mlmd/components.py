@@ -104,6 +104,13 @@ class Detector(Protocol):
     A detector whose ``detect`` may run in several threads at once says so with a class
     attribute ``thread_safe = True``; the runner then detects a job's scene capture and
     its demo's key frames side by side. Without it, one at a time.
+
+    A detector may instead offer its own way of detecting several captures at once: a
+    method ``detections()`` returning an object with ``submit(capture)`` (something with
+    ``result() -> DetectedScene``) and ``map(captures) -> list[DetectedScene]``, or None
+    when it has none now. The runner uses it when offered, and leaves it running. The
+    ``opencv`` detector's are worker processes (:mod:`mlmd_plugins.detectors.workers`):
+    its time is half Python, which threads cannot share.
     """
 
     def detect(self, capture: SceneCapture) -> DetectedScene: ...
