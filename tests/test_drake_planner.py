@@ -125,9 +125,8 @@ def test_ik_takes_the_wrist_turn_nearest_the_seed():
     assert nearest_turn(np.array([0, 0, 0, 0, 0, 1.0]), wrist, lower, upper)[5] == 1.0
 
 
-def test_clearance_is_independently_verified_with_the_world_of_each_phase(planner, cell):
-    # replay: rebuild the world of a one-step plan and measure every sample of the
-    # free-space moves (approach with every object present)
+def _hexagon_into_a_container(planner, cell):
+    """A one-step scene (a hexagon and a white container) and its plan."""
     scene = scene_of(
         cell,
         [
@@ -135,7 +134,13 @@ def test_clearance_is_independently_verified_with_the_world_of_each_phase(planne
             make_object(cell, "hexagon", 0.38, -0.12, 0.5),
         ],
     )
-    plan = planner.plan(into_containers(scene), scene)
+    return scene, planner.plan(into_containers(scene), scene)
+
+
+def test_clearance_is_independently_verified_with_the_world_of_each_phase(planner, cell):
+    # replay: rebuild the world of a one-step plan and measure every sample of the
+    # free-space moves (approach with every object present)
+    scene, plan = _hexagon_into_a_container(planner, cell)
     approach = plan.moves()[0]
     from mlmd_plugins.drake.planner import _Job
 
@@ -147,14 +152,7 @@ def test_clearance_is_independently_verified_with_the_world_of_each_phase(planne
 
 def test_a_clearance_below_its_bound_is_exact_and_one_above_it_says_so(planner, cell):
     # the planner asks Drake only for pairs nearer than the plan's smallest gap so far
-    scene = scene_of(
-        cell,
-        [
-            make_object(cell, "white_container", 0.45, 0.12, 0.3),
-            make_object(cell, "hexagon", 0.38, -0.12, 0.5),
-        ],
-    )
-    plan = planner.plan(into_containers(scene), scene)
+    scene, plan = _hexagon_into_a_container(planner, cell)
     from mlmd_plugins.drake.planner import _Job
 
     job = _Job(planner, scene)
