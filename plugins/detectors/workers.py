@@ -38,10 +38,14 @@ _detector = None
 
 def _start(build: Callable[[ComponentContext], object], context: ComponentContext) -> None:
     """A worker's start: its own detector, configured and activated; OpenCV on one thread
-    (the workers are one a core already)."""
+    (the workers are one a core already). Ctrl-C at a terminal reaches the whole process
+    group: the parent stops the workers, which ignore it."""
+    import signal
+
     import cv2
 
     global _detector
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     cv2.setNumThreads(1)
     detector = build(context)
     detector.configure()
