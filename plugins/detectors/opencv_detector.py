@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import structlog
 
@@ -47,6 +48,9 @@ from mlmd.model import DetectedScene, SceneCapture
 from . import geometry
 from .categories import category_of
 from .settings import SettingsReader
+
+if TYPE_CHECKING:
+    from .workers import DetectorWorkers
 
 DEFAULT_APPEARANCE = {"white_container": "light", "black_container": "dark"}
 #: at most this many detector worker processes
@@ -88,7 +92,7 @@ class OpenCVDetector(Component):
         read.done()
         self.templates: list = []
         self.colour_templates: list = []
-        self._workers = None  # the DetectorWorkers once activated with workers
+        self._workers: DetectorWorkers | None = None  # once activated with workers
 
     def configure(self) -> None:
         from .shape_features import build_templates
@@ -137,7 +141,7 @@ class OpenCVDetector(Component):
         if workers is not None:
             workers.close()
 
-    def detections(self):
+    def detections(self) -> DetectorWorkers | None:
         """Where the runner detects several captures at once: the worker processes, once
         started (None: on threads)."""
         return self._workers
