@@ -219,6 +219,37 @@ def test_paired_runs_every_job_twice_and_reports_the_difference(
     assert "detect_besides" in capsys.readouterr().err
 
 
+def test_against_runs_every_job_also_with_another_checkouts_code(job: Path, tmp_path: Path) -> None:
+    from mlmd_plugins.predictors.against import OtherCheckout
+
+    root = Path(__file__).resolve().parent.parent
+    other = tmp_path / "other"
+    for part in ("mlmd", "plugins", "cell_configs"):
+        shutil.copytree(root / part, other / part, ignore=shutil.ignore_patterns("__pycache__"))
+    out = tmp_path / "out"
+    shutil.copytree(job, out / "jobs" / "bright" / "task1" / "seed0000")
+    parser = argparse.ArgumentParser()
+    bench.setup(parser)
+    common = ["--jobs", "1", "--tasks", "1", "--lighting", "bright", "--methods", "mlm_n", "--out", str(out)]
+    args = parser.parse_args([*common, "--quiet", "--json", str(out / "r.json"), "--against", str(other)])
+    assert bench.run(args) == 0
+    data = json.loads((out / "r.json").read_text())
+    pairs = data["paired"]["mlm_n"]
+    assert pairs["settings"] == [f"the code of {other} (unknown)"]  # not a git checkout: no commit
+    (mine,), (theirs,) = data["jobs"]["mlm_n"], pairs["jobs"]
+    assert (mine["task"], mine["seed"]) == (theirs["task"], theirs["seed"])
+    assert mine["state"] == theirs["state"] == "DONE" and pairs["overall"]["pairs"] == 1
+    assert f"--against {other}" in data["meta"]["command"]
+    # the other side's mlmd was imported from the other checkout, not from this one
+    worker = OtherCheckout(other, "mlm_n", args, tmp_path / "again", tmp_path / "runs")
+    try:
+        assert worker.code == other / "mlmd"
+    finally:
+        worker.close()
+    # a folder that holds no checkout is refused before any job runs
+    assert bench.run(parser.parse_args([*common, "--against", str(tmp_path)])) == 2
+
+
 def test_prepare_renders_only_the_missing_job_folders(job: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     cached = out / "jobs" / "bright" / "task1" / "seed0000"

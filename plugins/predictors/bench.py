@@ -19,7 +19,8 @@ runs with what is installed: the job's task given instead of the classifier, the
 ``--paired KEY=VALUE`` runs every job a second time with a cell setting changed, the two
 runs of a job back to back in alternating order, and reports the median of the paired
 differences in time before execution: this machine's speed drifts by tens of percent
-between whole runs, never between the two halves of a pair.
+between whole runs, never between the two halves of a pair. ``--against CHECKOUT`` does
+the same with another checkout's code for the second run (:mod:`.against`).
 """
 
 from __future__ import annotations
@@ -109,6 +110,14 @@ def setup(parser: argparse.ArgumentParser) -> None:
         help="run every job twice, also with this cell setting (a dotted key, a YAML value; "
         "repeatable), in alternating order, and report the median paired difference in time "
         "before execution: a change measured where the machine cannot drift between the two",
+    )
+    parser.add_argument(
+        "--against",
+        type=Path,
+        metavar="CHECKOUT",
+        help="run every job twice, also with the code of another checkout of mlmd (a git "
+        "worktree, e.g. of the commit before a change), in alternating order, and report the "
+        "median paired difference as --paired does",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -426,7 +435,6 @@ def run(args: argparse.Namespace) -> int:
     from mlmd_plugins.synthetic import default_cell_path
 
     from mlmd.config import ConfigError, load_cell_config
-    from mlmd.plugins import Plugins
 
     try:
         tasks = [int(t) for t in args.tasks.split(",")]
@@ -439,6 +447,9 @@ def run(args: argparse.Namespace) -> int:
     bad += [m for m in methods if m not in METHODS]
     if bad or args.jobs < 1:
         print(f"mlmd bench tasks: unknown {bad} or --jobs < 1", file=sys.stderr)
+        return 2
+    if args.against is not None and args.paired:
+        print("mlmd bench tasks: --against and --paired each make the pairs; give one", file=sys.stderr)
         return 2
     from mlmd.logs import configure_logging
 
@@ -466,34 +477,44 @@ def run(args: argparse.Namespace) -> int:
     notes: dict[str, list[str]] = {}
     runs = out / "runs" / time.strftime("%Y%m%d-%H%M%S")
     paired: dict[str, list[JobResult]] = {}
+    pair_label = list(args.paired)
     for method in methods:
+        other = None
         try:
             cell, data = method_cell(base, method, args, out)
             setup = build_setup(method, cell, data, runs / method)
             twin = paired_setup(method, data, args.paired, out, runs) if args.paired else None
-        except (ConfigError, ValueError) as exc:
+            if args.against is not None:
+                from .against import OtherCheckout
+
+                other = OtherCheckout(args.against, method, args, out, runs)
+                pair_label = [other.label]
+        except (ConfigError, ValueError, RuntimeError) as exc:
             print(f"mlmd bench tasks: {METHODS[method]}: {exc}", file=sys.stderr)
             return 2
         notes[method] = setup.notes
-        runs_of = [(setup, Plugins.for_cell(setup.cell), results.setdefault(method, []), "")]
+        runs_of = [(_runs_with(setup), results.setdefault(method, []), "")]
         if twin is not None:
-            runs_of.append((twin, Plugins.for_cell(twin.cell), paired.setdefault(method, []), "-paired"))
+            runs_of.append((_runs_with(twin), paired.setdefault(method, []), "-paired"))
+        if other is not None:
+            runs_of.append((other.run, paired.setdefault(method, []), "-against"))
         try:
             for i, ((lighting, task, seed), folder) in enumerate(folders.items()):
-                # in pairs, the order alternates, so that neither setting always goes first
-                for run_setup, plugins, into, suffix in runs_of if i % 2 == 0 else runs_of[::-1]:
+                # in pairs, the order alternates, so that neither side always goes first
+                for run, into, suffix in runs_of if i % 2 == 0 else runs_of[::-1]:
                     job_id = f"{method}{suffix}-{lighting}-t{task}-s{seed:04d}"
-                    state = runs / f"{method}{suffix}"
-                    r = run_job(run_setup, plugins, folder, job_id, state, keep_state=args.keep_jobs)
+                    r = run(folder, job_id, runs / f"{method}{suffix}", args.keep_jobs)
                     into.append(r)
                     if not args.quiet:
                         verdict = "success" if r.success else f"fail ({r.state}: {r.reason[:100]})"
                         name = METHODS[method] + (" paired" if suffix else "")
                         print(f"{name:14} task {task} seed {seed} {lighting}: {verdict}", flush=True)
         finally:
-            for run_setup, *_ in runs_of:
-                for component in run_setup.components.values():
+            for run_setup in (setup, twin):
+                for component in run_setup.components.values() if run_setup is not None else ():
                     getattr(component, "deactivate", lambda: None)()
+            if other is not None:
+                other.close()
     from mlmd.host import machine_facts
 
     summary = summarise(results, tasks, lightings)
@@ -519,13 +540,14 @@ def run(args: argparse.Namespace) -> int:
                 if getattr(args, flag) is not None
             )
             + "".join(f" --paired {item}" for item in args.paired)
+            + (f" --against {args.against}" if args.against is not None else "")
         ),
         "backend_mode": args.backend_mode or "the cell's",
     }
     from .report import write_chart, write_markdown
 
     whole = overall(results)
-    pairs = {m: compare_pairs(results[m], rs, args.paired) for m, rs in paired.items()}
+    pairs = {m: compare_pairs(results[m], rs, pair_label) for m, rs in paired.items()}
     chart = write_chart(summary, out / "bench_tasks.png")
     report = write_markdown(summary, meta, out / "bench_tasks.md", chart, whole, pairs)
     payload = {
@@ -541,6 +563,18 @@ def run(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps(payload, indent=1))
     print(f"report {report}, chart {chart}" + (f", json {args.json}" if args.json else ""))
     return 0
+
+
+def _runs_with(setup: Setup):
+    """Run a job (folder, job id, state dir, keep its state) with ``setup`` in this process."""
+    from mlmd.plugins import Plugins
+
+    plugins = Plugins.for_cell(setup.cell)
+
+    def run(folder: Path, job_id: str, state: Path, keep_state: bool) -> JobResult:
+        return run_job(setup, plugins, folder, job_id, state, keep_state=keep_state)
+
+    return run
 
 
 def _median_ms(values: Sequence[float]) -> float | None:
