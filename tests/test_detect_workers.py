@@ -106,3 +106,32 @@ def test_a_script_without_a_main_guard_runs_once_however_many_workers(tmp_path: 
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("SCRIPT RUN") == 1 and "FOUND 1" in out.stdout
+
+
+def test_workers_of_a_parent_killed_outright_exit(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import os, signal\n"
+        "from pathlib import Path\n"
+        "from mlmd_plugins.detectors.opencv_detector import OpenCVDetector\n"
+        "from mlmd.components import ComponentContext\n"
+        "from tests.test_detect_scenes import sim_cell\n"
+        "d = OpenCVDetector(ComponentContext(sim_cell(), {'workers': 2}, Path('/tmp'), 'opencv'))\n"
+        "d.configure()\n"
+        "d.activate()\n"
+        "print(' '.join(str(p) for p in d.detections()._pool._processes), flush=True)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
+    pids = [int(p) for p in out.stdout.split()]
+    assert len(pids) == 2, out.stderr
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{p}").exists() for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(Path(f"/proc/{p}").exists() for p in pids)

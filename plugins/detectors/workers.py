@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import importlib.machinery
 import multiprocessing
+import os
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -34,23 +36,34 @@ log = structlog.get_logger("mlmd.detectors.workers")
 
 #: the detector of this worker process (built by :func:`_start`)
 _detector = None
+#: how often a worker checks that its parent still lives (s)
+PARENT_POLL_S = 0.5
 
 
 def _start(build: Callable[[ComponentContext], object], context: ComponentContext) -> None:
     """A worker's start: its own detector, configured and activated; OpenCV on one thread
     (the workers are one a core already). Ctrl-C at a terminal reaches the whole process
-    group: the parent stops the workers, which ignore it."""
+    group: the parent stops the workers, which ignore it. A parent killed outright stops
+    nobody, so each worker watches for it to be gone."""
     import signal
 
     import cv2
 
     global _detector
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with, args=(os.getppid(),), name="parent-watch", daemon=True).start()
     cv2.setNumThreads(1)
     detector = build(context)
     detector.configure()
     detector.activate()
     _detector = detector
+
+
+def _exit_with(parent: int) -> None:
+    """Exit this worker once ``parent`` is no longer its parent (it died: ``kill -9``)."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(0)
 
 
 def _objects(capture: SceneCapture) -> tuple[DetectedObject, ...]:
