@@ -84,51 +84,47 @@ def test_workers_setting_is_checked_and_auto_is_one_a_core() -> None:
     assert auto_workers() == (min(os.cpu_count() or 1, 4) if (os.cpu_count() or 1) >= 2 else 0)
 
 
-def test_a_script_without_a_main_guard_runs_once_however_many_workers(tmp_path: Path) -> None:
+def _script_with_workers(tmp_path: Path, before: str, after: str):
+    """Run a script (no ``__main__`` guard) that activates a detector with two workers
+    between the lines ``before`` and ``after``; its completed process."""
     import subprocess
     import sys
 
     script = tmp_path / "script.py"
     script.write_text(
-        "print('SCRIPT RUN', flush=True)\n"
+        before + "import os, signal\n"
         "from pathlib import Path\n"
         "from mlmd_plugins.detectors.opencv_detector import OpenCVDetector\n"
         "from mlmd.components import ComponentContext\n"
         "from tests.test_detect_scenes import Prism, draw_scene, sim_cell\n"
         "d = OpenCVDetector(ComponentContext(sim_cell(), {'workers': 2}, Path('/tmp'), 'opencv'))\n"
         "d.configure()\n"
-        "d.activate()\n"
-        "print('FOUND', len(d.detections().map([draw_scene([Prism('square', 0.4, 0.0, 0.3)])])[0].objects))\n"
-        "d.deactivate()\n"
+        "d.activate()\n" + after
     )
-    root = Path(__file__).resolve().parent.parent
-    env = {**os.environ, "PYTHONPATH": str(root)}
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    return subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
+
+
+def test_a_script_without_a_main_guard_runs_once_however_many_workers(tmp_path: Path) -> None:
+    out = _script_with_workers(
+        tmp_path,
+        "print('SCRIPT RUN', flush=True)\n",
+        "print('FOUND', len(d.detections().map([draw_scene([Prism('square', 0.4, 0.0, 0.3)])])[0].objects))\n"
+        "d.deactivate()\n",
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("SCRIPT RUN") == 1 and "FOUND 1" in out.stdout
 
 
 def test_workers_of_a_parent_killed_outright_exit(tmp_path: Path) -> None:
-    import subprocess
-    import sys
     import time
 
-    script = tmp_path / "parent.py"
-    script.write_text(
-        "import os, signal\n"
-        "from pathlib import Path\n"
-        "from mlmd_plugins.detectors.opencv_detector import OpenCVDetector\n"
-        "from mlmd.components import ComponentContext\n"
-        "from tests.test_detect_scenes import sim_cell\n"
-        "d = OpenCVDetector(ComponentContext(sim_cell(), {'workers': 2}, Path('/tmp'), 'opencv'))\n"
-        "d.configure()\n"
-        "d.activate()\n"
+    out = _script_with_workers(
+        tmp_path,
+        "",
         "print(' '.join(str(p) for p in d.detections()._pool._processes), flush=True)\n"
-        "os.kill(os.getpid(), signal.SIGKILL)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n",
     )
-    root = Path(__file__).resolve().parent.parent
-    env = {**os.environ, "PYTHONPATH": str(root)}
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
     pids = [int(p) for p in out.stdout.split()]
     assert len(pids) == 2, out.stderr
     deadline = time.monotonic() + 10
