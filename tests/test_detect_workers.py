@@ -76,7 +76,7 @@ def test_no_workers_detects_on_threads_here() -> None:
 
 
 def test_workers_setting_is_checked_and_auto_is_one_a_core() -> None:
-    with pytest.raises(ConfigError, match=r"stages\.detector\.settings\.workers"):
+    with pytest.raises(ConfigError, match=r"settings\.workers.*expected a number >= 0, got -1"):
         _detector(-1)
     with pytest.raises(ConfigError, match="workers"):
         _detector("many")

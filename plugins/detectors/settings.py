@@ -26,7 +26,8 @@ class SettingsReader:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(self.file, self._key(key), f"expected a number, got {value!r}")
         if (low is not None and value < low) or (high is not None and value > high):
-            raise ConfigError(self.file, self._key(key), f"expected a number in [{low}, {high}], got {value}")
+            bounds = _range(low, high)
+            raise ConfigError(self.file, self._key(key), f"expected a number {bounds}, got {value}")
         return float(value)
 
     def integer(self, key: str, default: int, low: int | None = None) -> int:
@@ -68,3 +69,10 @@ class SettingsReader:
             raise ConfigError(
                 self.file, self._key(unknown[0]), f"unknown setting; expected one of {sorted(self.used)}"
             )
+
+
+def _range(low: float | None, high: float | None) -> str:
+    """How a bounded number is described: ``in [low, high]``, ``>= low`` or ``<= high``."""
+    if low is not None and high is not None:
+        return f"in [{low}, {high}]"
+    return f">= {low}" if low is not None else f"<= {high}"
