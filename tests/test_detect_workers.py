@@ -61,6 +61,20 @@ def test_a_lost_worker_costs_no_capture(working) -> None:
     assert _summary(again.result()) == expected and pool._pool is not None
 
 
+def test_a_capture_the_detector_refuses_fails_as_it_would_here(working) -> None:
+    import dataclasses
+
+    good = draw_scene(ALL_CLASSES[:2])
+    bad = dataclasses.replace(good, rgb=good.rgb[:, :, :2].copy())  # two channels: no colour image
+    with pytest.raises(Exception) as here:
+        working.detect(bad)
+    with pytest.raises(type(here.value)) as there:
+        working.detections().submit(bad).result()
+    assert str(there.value) == str(here.value)
+    # and the worker that raised goes on detecting
+    assert _summary(working.detections().submit(good).result()) == _summary(working.detect(good))
+
+
 def test_the_runner_detects_in_the_detectors_own_workers(working) -> None:
     with detecting(working) as pool:
         assert pool is working.detections()
