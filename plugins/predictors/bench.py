@@ -379,14 +379,15 @@ def template_readings(plugins, store, job_id: str, job, detector) -> dict[int, b
     reads it: the job would wait for the operator, not refuse."""
     from mlmd.components import NeedsOperator, StageError
     from mlmd.machine import State
-    from mlmd.runner import OBSERVED, read_pauses
+    from mlmd.runner import OBSERVED, detecting, read_pauses
 
     try:
         observed = store.load_stage(job_id, OBSERVED)
         scene = store.load_stage(job_id, State.DETECT)
     except KeyError:
         return {}
-    observed = read_pauses(observed, detector, scene.capture)
+    with detecting(detector) as pool:  # the detector's workers, as a job uses them
+        observed = read_pauses(observed, detector, scene.capture, pool)
     readings = {}
     for task, template in sorted(plugins.task_templates().items()):
         try:
