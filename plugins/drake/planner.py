@@ -426,11 +426,9 @@ class _Job:
     def _valid_edge(self, qa, qb) -> bool:
         if not self.p.checker.CheckEdgeCollisionFree(qa, qb):
             return False
-        ws = self.cell.workspace
         n = max(2, int(np.ceil(np.max(np.abs(qb - qa)) / 0.1)) + 1)
-        return all(
-            ws.contains(self.p.tcp_pose(qa + s * (qb - qa)).translation(), 1e-3) for s in np.linspace(0, 1, n)
-        )
+        tcp = self.p.tcp_positions([qa + s * (qb - qa) for s in np.linspace(0, 1, n)])
+        return not self.cell.workspace.outside(tcp, 1e-3).size
 
     def _free_path(self, index, phase, step, qa, qb) -> list[np.ndarray]:
         t0 = time.perf_counter()
