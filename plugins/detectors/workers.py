@@ -71,8 +71,8 @@ def _objects(capture: SceneCapture) -> tuple[DetectedObject, ...]:
     return _detector.detect(capture).objects
 
 
-def _ready() -> bool:
-    return _detector is not None
+def _ready() -> None:
+    """Nothing: run once per worker at the start, so that each has run :func:`_start`."""
 
 
 @contextmanager
@@ -129,33 +129,30 @@ class DetectorWorkers:
 
     def start(self) -> None:
         """Spawn the workers and wait until each has built its detector (a second or so:
-        the first job must not pay it)."""
-        with self._lock:
-            if self._pool is None:
-                self._pool = self._spawn()
-                pool = self._pool
-            else:
-                return
-        # one readiness check per worker, submitted together, keeps every worker busy once
+        the first job must not pay it); a worker that cannot start raises here."""
+        pool = self._current()
+        # one check per worker, submitted together, keeps every worker busy once; a failed
+        # start breaks the pool, and its check's result raises
         with _main_not_rerun():  # a submit spawns a worker while none is idle
             checks = [pool.submit(_ready) for _ in range(self.workers)]
-        if not all(check.result() for check in checks):
-            raise RuntimeError("a detector worker did not start")
+        for check in checks:
+            check.result()
 
-    def _spawn(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_start,
-            initargs=(self.build, self.context),
-        )
+    def _current(self) -> ProcessPoolExecutor:
+        """The pool, spawned first if there is none (at the start, or after a loss)."""
+        with self._lock:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    max_workers=self.workers,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_start,
+                    initargs=(self.build, self.context),
+                )
+            return self._pool
 
     def submit(self, capture: SceneCapture) -> PendingDetection:
         """Start detecting ``capture`` in a free worker."""
-        with self._lock:
-            if self._pool is None:
-                self._pool = self._spawn()
-            pool = self._pool
+        pool = self._current()
         try:
             with _main_not_rerun():
                 future = pool.submit(_objects, capture)
