@@ -12,7 +12,7 @@ from mlmd_plugins.detectors.opencv_detector import OpenCVDetector, auto_workers
 
 from mlmd.components import ComponentContext
 from mlmd.config import ConfigError
-from mlmd.runner import detecting
+from mlmd.runner import ThreadDetections, detecting
 from tests.test_detect_colour import depthless
 from tests.test_detect_opencv import ALL_CLASSES
 from tests.test_detect_scenes import draw_scene, sim_cell
@@ -86,7 +86,7 @@ def test_no_workers_detects_on_threads_here() -> None:
     d.activate()
     assert d.detections() is None
     with detecting(d) as pool:  # the runner's own threads (the detector is thread-safe)
-        assert pool is None or type(pool).__name__ == "ThreadDetections"
+        assert isinstance(pool, ThreadDetections) if (os.cpu_count() or 1) >= 2 else pool is None
 
 
 def test_workers_setting_is_checked_and_auto_is_one_a_core() -> None:
@@ -95,7 +95,12 @@ def test_workers_setting_is_checked_and_auto_is_one_a_core() -> None:
     with pytest.raises(ConfigError, match="workers"):
         _detector("many")
     assert _detector("auto").workers == auto_workers()
-    assert auto_workers() == (min(os.cpu_count() or 1, 4) if (os.cpu_count() or 1) >= 2 else 0)
+
+
+@pytest.mark.parametrize(("cores", "workers"), [(None, 0), (1, 0), (2, 2), (4, 4), (16, 4)])
+def test_auto_is_one_worker_a_core_but_none_on_one_core(monkeypatch, cores, workers) -> None:
+    monkeypatch.setattr(os, "cpu_count", lambda: cores)
+    assert auto_workers() == workers
 
 
 def _script_with_workers(tmp_path: Path, before: str, after: str):
