@@ -16,6 +16,8 @@ whose scene differs from the last key frame is a PAUSE.
 from __future__ import annotations
 
 import itertools
+import threading
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +25,7 @@ import cv2
 import numpy as np
 
 from mlmd.model import KeyFrameKind
-from mlmd.video import SAMPLE_FPS, decode
+from mlmd.video import SAMPLE_FPS, DecodedDemo, decode
 
 SMALL = 96  # analysis size in pixels
 MIN_STILL_S = 0.3
@@ -85,26 +87,61 @@ def still_runs(motion: np.ndarray, threshold: float, min_len: int) -> list[tuple
     return runs
 
 
-def find_key_frames(video: Path) -> list[StillMoment]:
-    """START, the PAUSEs in order, and END of a demo video."""
-    demo = decode(video)
-    small = [_small(f) for f in demo.bgr]
+@dataclass(frozen=True)
+class DemoMotion:
+    """What the shrunk samples of a demo say about its motion: each sample's change from
+    the one before (``motion[0]`` is 0), the stillness threshold set from the video's own
+    noise floor, and the samples in the middle of the still moments that show a new
+    arrangement (the PAUSEs)."""
+
+    small: tuple[np.ndarray, ...]
+    motion: np.ndarray
+    threshold: float
+    pauses: tuple[int, ...]
+
+
+def demo_motion(demo: DecodedDemo) -> DemoMotion:
+    """The motion of a decoded demo; the most recent one is kept, since two stages of a
+    job read it (the key-frame finder and the classifier), perhaps on two threads: the
+    second waits for the first rather than shrinking every sample again."""
+    with _motion_lock:
+        if _motion_cache and _motion_cache[0]() is demo:
+            return _motion_cache[1]
+        found = _motion(demo)
+        _motion_cache[:] = [weakref.ref(demo), found]
+        return found
+
+
+_motion_lock = threading.Lock()
+#: [a weak reference to the decoded demo (its frames are the decoder cache's to keep), its motion]
+_motion_cache: list = []
+
+
+def _motion(demo: DecodedDemo) -> DemoMotion:
+    small = tuple(_small(f) for f in demo.bgr)
     motion = np.array([0.0] + [float(np.mean(np.abs(b - a))) for a, b in itertools.pairwise(small)])
     noise = float(np.percentile(motion[1:], 10)) if len(motion) > 2 else 0.0
     threshold = max(MIN_THRESHOLD, NOISE_FACTOR * noise)
     min_len = max(2, round(MIN_STILL_S * SAMPLE_FPS))
-
-    def moment(k: int, kind: KeyFrameKind) -> StillMoment:
-        return StillMoment(demo.indices[k], demo.time_of(demo.indices[k]), kind, demo.rgb(k))
-
-    moments = [moment(0, KeyFrameKind.START)]
+    pauses = []
     last = small[0]
     for start, stop in still_runs(motion, threshold, min_len):
         if start == 0 or stop == len(small):
             continue  # the opening and closing stills are START and END
         middle = (start + stop - 1) // 2
         if changed(small[middle], last) >= CHANGE_FRACTION:
-            moments.append(moment(middle, KeyFrameKind.PAUSE))
+            pauses.append(middle)
             last = small[middle]
-    moments.append(moment(len(small) - 1, KeyFrameKind.END))
-    return moments
+    return DemoMotion(small, motion, threshold, tuple(pauses))
+
+
+def find_key_frames(video: Path) -> list[StillMoment]:
+    """START, the PAUSEs in order, and END of a demo video."""
+    demo = decode(video)
+    found = demo_motion(demo)
+
+    def moment(k: int, kind: KeyFrameKind) -> StillMoment:
+        return StillMoment(demo.indices[k], demo.time_of(demo.indices[k]), kind, demo.rgb(k))
+
+    pauses = [moment(k, KeyFrameKind.PAUSE) for k in found.pauses]
+    return [moment(0, KeyFrameKind.START), *pauses, moment(len(found.small) - 1, KeyFrameKind.END)]

@@ -70,6 +70,12 @@ def decode(path: Path, sample_fps: float = SAMPLE_FPS) -> DecodedDemo:
         return _decode(path, stamp, sample_fps)
 
 
+def forget_decoded() -> None:
+    """Drop the cached demo, so that the next :func:`decode` decodes again (timing runs)."""
+    with _decoding:
+        _decode.cache_clear()
+
+
 #: a demo is decoded in at most this many contiguous parts at once, one core each
 DECODE_PARTS = 2
 #: ...each at least this many frames long (seeking to a part costs up to a GOP of frames)

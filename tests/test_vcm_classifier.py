@@ -24,7 +24,9 @@ def run(tmp_path_factory):
     root = write_toy_dataset(tmp_path_factory.mktemp("toy"), 4, size=48)
     tr, val = training_items(root, None, 0.25, 0)
     out = tmp_path_factory.mktemp("run")
-    settings = TrainSettings(model=VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2), epochs=2)
+    # the network alone: the changes head beside it is tested in test_vcm_changes.py
+    tiny = VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2)
+    settings = TrainSettings(model=tiny, epochs=2, changes=False)
     train(tr, val, settings, out, progress=False, command="mlmd train vcm toy", log=lambda s: None)
     return root, out
 
@@ -161,7 +163,9 @@ def test_activation_runs_the_network_before_the_first_job(run, tmp_path, monkeyp
     clf = VcmClassifier({"weights": str(out / "vcm.pt"), "threads": 1})
     clips = []
     real = clf.probabilities_of
-    monkeypatch.setattr(clf, "probabilities_of", lambda clip: clips.append(clip.shape) or real(clip))
+    monkeypatch.setattr(
+        clf, "probabilities_of", lambda clip, changes=None: clips.append(clip.shape) or real(clip, changes)
+    )
     clf.activate()
     cfg = clf.loaded.config
     assert clips == [(cfg.frames, cfg.image_size, cfg.image_size, 3)] * 2

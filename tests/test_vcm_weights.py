@@ -66,3 +66,21 @@ def test_shipped_small_regime_weights_match_their_manifest_and_the_benchmark():
     assert loaded.temperature == pytest.approx(m["temperature"])
     bench = json.loads((DEFAULT_WEIGHTS.parent / "bench.json").read_text())
     assert bench["regimes"]["S"]["weights_sha256"] == m["sha256"]
+
+
+@pytest.mark.parametrize("name", ["vcm.pt", "vcm_s.pt"])
+def test_shipped_changes_heads_are_described_with_the_network_they_were_added_to(name):
+    weights = DEFAULT_WEIGHTS.parent / name
+    m = json.loads(manifest_path(weights).read_text())
+    loaded = load_weights(weights)
+    assert (loaded.changes is not None) == ("changes_head" in m)
+    if loaded.changes is None:
+        return
+    assert loaded.fused_temperature == pytest.approx(m["changes_head"]["fused_temperature"])
+    assert count_parameters(loaded.changes) == m["changes_head"]["parameters"]
+    # the network came from an earlier file: its hash and how it was made are kept
+    base = m["base"]
+    assert len(base["sha256"]) == 64 and base["sha256"] != m["sha256"]
+    assert base["manifest"]["command"].startswith("mlmd train vcm ")
+    assert base["manifest"]["sha256"] == base["sha256"]
+    assert m["validation_timesformer"]["videos"] == m["validation"]["videos"]

@@ -113,6 +113,18 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--init", type=Path, default=None, help="start from this backbone.pt (a --pretrain run's)"
     )
+    parser.add_argument(
+        "--no-changes",
+        action="store_true",
+        help="the network alone: no head reading the demo's changes beside it",
+    )
+    parser.add_argument(
+        "--base",
+        type=Path,
+        default=None,
+        help="train nothing but a changes head beside this vcm.pt's network (give its run's data, "
+        "--per-type, --val-fraction and --seed, so that its validation videos are the same)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -151,6 +163,7 @@ def settings_from_args(args: argparse.Namespace, num_classes: int = 5):
         precision=args.precision,
         targets="activity" if args.pretrain else "video_type",
         init=str(args.init) if args.init else "",
+        changes=not args.no_changes and not args.pretrain,
     )
 
 
@@ -169,11 +182,23 @@ def training_items(
 
 def run_train(args: argparse.Namespace) -> int:
     from mlmd.components import StageError
+    from mlmd.config import ConfigError
 
-    from .train import train
+    from .train import add_changes_head, train
 
     heads = None
     try:
+        command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:] if a != "--finish")
+        if args.base is not None:
+            if args.pretrain or args.no_changes:
+                raise ValueError("--base adds a changes head; it cannot go with --pretrain or --no-changes")
+            tr, val = training_items(
+                args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
+            )
+            metrics = add_changes_head(
+                args.base, tr, val, args.out, args.seed, args.threads, args.cache, command, not args.quiet
+            )
+            return _said(metrics, tr, val, args.out)
         if args.pretrain:
             from .pretraining import scan_activity, split_activity
 
@@ -187,7 +212,6 @@ def run_train(args: argparse.Namespace) -> int:
             tr, val = training_items(
                 args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
             )
-        command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:] if a != "--finish")
         metrics = train(
             tr,
             val,
@@ -200,7 +224,7 @@ def run_train(args: argparse.Namespace) -> int:
             finish=args.finish,
             heads=heads,
         )
-    except (StageError, ValueError) as exc:
+    except (StageError, ValueError, ConfigError) as exc:
         print(f"mlmd train vcm: {exc}", file=sys.stderr)
         return 2
     acc = metrics.get("validation", {}).get("accuracy", float("nan"))
@@ -210,9 +234,16 @@ def run_train(args: argparse.Namespace) -> int:
             f"accuracy {acc:.3f}; backbone {args.out / 'backbone.pt'}"
         )
         return 0
+    return _said(metrics, tr, val, args.out)
+
+
+def _said(metrics: dict, tr, val, out: Path) -> int:
+    acc = metrics.get("validation", {}).get("accuracy", float("nan"))
+    alone = metrics.get("validation_timesformer", {}).get("accuracy")
+    network = "" if alone is None else f" (the network alone {alone:.3f})"
     print(
-        f"trained on {len(tr)} videos, validated on {len(val)}: accuracy {acc:.3f}, "
-        f"temperature {metrics['temperature']:.2f}; weights {args.out / 'vcm.pt'}"
+        f"trained on {len(tr)} videos, validated on {len(val)}: accuracy {acc:.3f}{network}, "
+        f"temperature {metrics['temperature']:.2f}; weights {out / 'vcm.pt'}"
     )
     return 0
 

@@ -4,8 +4,9 @@ Two training regimes as in paper 4.4: 10 videos per type (MLM(S)) and 40 per typ
 (MLM(N)), each trained here from scratch unless weights are given, then tested on a
 held-out folder-per-class set (every video of it, bright and dim reported apart).
 Latency is decode plus inference of one ~5 s demo, the median of ``--runs`` runs after
-warm-up, on ``--threads`` threads. torch is imported inside the functions so that
-building the CLI stays fast.
+warm-up, on ``--threads`` threads; for weights with a changes head (:mod:`.changes`) the
+decode part is the whole demo's, at 10 samples a second, and the reading of its changes.
+torch is imported inside the functions so that building the CLI stays fast.
 """
 
 from __future__ import annotations
@@ -126,30 +127,30 @@ def threshold_sweep(confidence, right, thresholds=SWEEP) -> list[dict]:
 
 
 def latency(classifier, video: Path, runs: int) -> dict:
-    """Median decode+inference time of one demo, and the two parts apart."""
+    """Median decode+inference time of one demo, and the two parts apart. Each run decodes
+    the demo afresh (a job's decoded demo is cached for its other stages)."""
 
     from mlmd.host import cpu_ticks, steal_since
+    from mlmd.video import forget_decoded
 
-    from .video import probe, read_frames, sample_indices
+    from .video import probe
 
-    loaded = classifier.loaded
     count, fps = probe(video)
     for _ in range(3):
+        forget_decoded()
         classifier.probabilities(video)
     total, decode, infer = [], [], []
     ticks = cpu_ticks()
     for _ in range(runs):
+        forget_decoded()
         t0 = time.perf_counter()
         classifier.probabilities(video)
         total.append(time.perf_counter() - t0)
+        forget_decoded()
         t0 = time.perf_counter()
-        clip = read_frames(
-            video,
-            sample_indices(count, loaded.config.frames, ends=loaded.config.keeps_ends),
-            loaded.config.image_size,
-        )
+        inputs = classifier.inputs(video)  # the clip (and the demo's changes, if read)
         t1 = time.perf_counter()
-        classifier.probabilities_of(clip)  # normalisation, every test-time view, softmax
+        classifier.probabilities_of(*inputs)  # normalisation, every test-time view, softmax
         t2 = time.perf_counter()
         decode.append(t1 - t0)
         infer.append(t2 - t1)
@@ -185,6 +186,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from mlmd.components import StageError
 
     from . import training_items
+    from .changes import count_head_flops
     from .classifier import VcmClassifier, resolved_precision
     from .dataset import scan
     from .model import TimeSformer, count_flops, count_parameters
@@ -242,12 +244,18 @@ def run_bench(args: argparse.Namespace) -> int:
             report["regimes"][r] = entry
             last_classifier = clf
         if last_classifier is not None:
-            cfg = last_classifier.loaded.config
+            loaded = last_classifier.loaded
+            cfg = loaded.config
             report["model"] = {
                 "config": cfg.to_dict(),
                 "parameters": count_parameters(TimeSformer(cfg)),
                 "flops": count_flops(cfg),
             }
+            if loaded.changes is not None:
+                report["model"]["changes_head"] = {
+                    "parameters": count_parameters(loaded.changes),
+                    "flops": count_head_flops(cfg.num_classes),
+                }
             video = args.latency_video or _nearest_5s(test_items)
             report["latency"] = latency(last_classifier, video, args.runs)
     except (StageError, ValueError) as exc:
@@ -298,6 +306,9 @@ def format_report(report: dict) -> str:
             f"model: {m['parameters'] / 1e6:.2f} M parameters, {m['flops'] / 1e9:.2f} GFLOPs "
             f"(paper: {PAPER['parameters'] / 1e6:.1f} M, {PAPER['flops'] / 1e9:.0f} GFLOPs)"
         )
+        if "changes_head" in m:
+            c = m["changes_head"]
+            lines.append(f"  changes head beside it: {c['parameters']} parameters, {c['flops']} FLOPs")
     if "latency" in report:
         lt = report["latency"]
         lines.append(

@@ -71,6 +71,10 @@ class LoadedModel:
     classes: tuple[str, ...]
     temperature: float
     normalisation: str
+    #: the demo's changes head (:mod:`.changes`) and the temperature of the fused output,
+    #: in files written since session 14; None: the TimeSformer alone
+    changes: object | None = None
+    fused_temperature: float = 1.0
 
 
 def load_weights(path: Path) -> LoadedModel:
@@ -87,6 +91,13 @@ def load_weights(path: Path) -> LoadedModel:
         cfg = VcmConfig.from_dict(data["config"])
         model = TimeSformer(cfg)
         model.load_state_dict(data["state_dict"])
+        head = None
+        if data.get("changes") is not None:
+            from .changes import ChangesHead
+
+            head = ChangesHead(cfg.num_classes)
+            head.load_state_dict(data["changes"]["state_dict"])
+            head.eval()
     except Exception as exc:
         raise ConfigError(
             path,
@@ -101,7 +112,13 @@ def load_weights(path: Path) -> LoadedModel:
         )
     model.eval()
     return LoadedModel(
-        model, cfg, classes, float(data.get("temperature", 1.0)), str(data.get("normalisation", "clip"))
+        model,
+        cfg,
+        classes,
+        float(data.get("temperature", 1.0)),
+        str(data.get("normalisation", "clip")),
+        head,
+        float(data.get("fused_temperature", 1.0)),
     )
 
 
@@ -177,62 +194,89 @@ class VcmClassifier(Component):
         assert self.loaded is not None
         cfg = self.loaded.config
         blank = np.zeros((cfg.frames, cfg.image_size, cfg.image_size, 3), np.uint8)
-        for _ in range(WARM_UP_PASSES):
-            self.probabilities_of(blank)
+        still = None
+        if self.loaded.changes is not None:
+            from .changes import FEATURES
 
-    def job_clip(self, demo: Demo) -> np.ndarray:
-        """A job's clip from the demo as the core decodes it once for all stages
-        (:mod:`mlmd.video`, frames within 50 ms of each segment's middle): the key-frame
-        finder of the same job then decodes nothing again."""
+            still = np.zeros(FEATURES, np.float32)
+        for _ in range(WARM_UP_PASSES):
+            self.probabilities_of(blank, still)
+
+    def decoded_inputs(self, video: Path) -> tuple[np.ndarray, np.ndarray | None]:
+        """The clip and, for weights with a changes head, the demo's change features, both
+        from the demo as the core decodes it for every stage (:mod:`mlmd.video`)."""
         from mlmd.video import decode
 
         from .video import letterbox, sample_indices
 
-        if self.loaded is None:
-            self.configure()
-        assert self.loaded is not None
-        cfg = self.loaded.config
-        decoded = decode(demo.video)
+        cfg = self._loaded().config
+        decoded = decode(video)
         wanted = sample_indices(decoded.frame_count, cfg.frames, ends=cfg.keeps_ends)
-        return np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
+        clip = np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
+        return clip, self._changes_of(decoded)
 
-    def probabilities(self, video: Path, frame_count: int | None = None) -> dict[str, float]:
-        """Calibrated probability of each of the five video types for one video."""
+    def _changes_of(self, decoded) -> np.ndarray | None:
+        if self._loaded().changes is None:
+            return None
+        from mlmd.keyframes import demo_motion
 
+        from .changes import demo_changes
+
+        return demo_changes(demo_motion(decoded))
+
+    def inputs(self, video: Path, frame_count: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """What the network reads of a video file: the clip, and the change features when
+        the weights have a changes head (then the whole demo is decoded, as in a job)."""
         from .video import probe, read_frames, sample_indices
 
-        if self.loaded is None:
-            self.configure()
-        assert self.loaded is not None
-        cfg = self.loaded.config
+        loaded = self._loaded()
+        if loaded.changes is not None:
+            return self.decoded_inputs(video)
+        cfg = loaded.config
         count = frame_count if frame_count and frame_count > 0 else probe(video)[0]
         if count <= 0:
             raise StageError(f"{video}: reports no frames")
-        return self.probabilities_of(
-            read_frames(video, sample_indices(count, cfg.frames, ends=cfg.keeps_ends), cfg.image_size)
-        )
+        return read_frames(
+            video, sample_indices(count, cfg.frames, ends=cfg.keeps_ends), cfg.image_size
+        ), None
 
-    def probabilities_of(self, clip: np.ndarray) -> dict[str, float]:
-        """Calibrated probabilities for a clip already sampled: uint8 (frames, size, size, 3)."""
+    def probabilities(self, video: Path, frame_count: int | None = None) -> dict[str, float]:
+        """Calibrated probability of each of the five video types for one video."""
+        return self.probabilities_of(*self.inputs(video, frame_count))
+
+    def _loaded(self) -> LoadedModel:
+        if self.loaded is None:
+            self.configure()
+        assert self.loaded is not None
+        return self.loaded
+
+    def probabilities_of(self, clip: np.ndarray, changes: np.ndarray | None = None) -> dict[str, float]:
+        """Calibrated probabilities for a clip already sampled: uint8 (frames, size, size, 3),
+        and the demo's change features for weights with a changes head."""
         import torch
 
         from .video import normalise
 
-        assert self.loaded is not None
+        loaded = self._loaded()
         if torch.get_num_threads() != self.threads:  # torch's count is the process's: another
             torch.set_num_threads(self.threads)  # component (a learned detector) may have set its own
-        x = torch.from_numpy(normalise(clip, self.loaded.normalisation)).unsqueeze(0)
+        x = torch.from_numpy(normalise(clip, loaded.normalisation)).unsqueeze(0)
         x = torch.cat([view(x, turns, mirror) for turns, mirror in VIEWS[self.views]])
         with torch.inference_mode():
-            logits = self.loaded.model(x)
-        p = torch.softmax(logits / self.loaded.temperature, dim=1).mean(dim=0).double().numpy()
+            p = torch.softmax(loaded.model(x) / loaded.temperature, dim=1).mean(dim=0)
+            if loaded.changes is not None:
+                if changes is None:
+                    raise StageError("vcm: these weights read the demo's changes, and none were given")
+                head = loaded.changes(torch.from_numpy(np.asarray(changes, np.float32)).unsqueeze(0))[0]
+                fused = torch.log(p.clamp_min(1e-12)) + torch.log_softmax(head, dim=0)
+                p = torch.softmax(fused / loaded.fused_temperature, dim=0)
         probs = {vt: 0.0 for vt in VIDEO_TYPES}
-        for name, value in zip(self.loaded.classes, p, strict=True):
+        for name, value in zip(loaded.classes, p.double().numpy(), strict=True):
             probs[name] = float(value)
         return probs
 
     def classify(self, demo: Demo, job: JobRequest) -> TaskLabel:
-        probs = self.probabilities_of(self.job_clip(demo))
+        probs = self.probabilities_of(*self.decoded_inputs(demo.video))
         video_type = max(probs, key=probs.__getitem__)
         try:
             task = task_of_video_type(video_type, job)

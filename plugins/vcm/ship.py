@@ -71,6 +71,13 @@ def ship(run: Path, dest: Path = WEIGHTS_DIR, data_note: str = "", name: str = "
     }
     if "init" in metrics:  # fine-tuned from a pretrained backbone: how that was made
         manifest["pretraining"] = metrics["init"]
+    if "changes_head" in metrics:  # the demo's changes head beside the network
+        manifest["changes_head"] = metrics["changes_head"]
+        manifest["validation_timesformer"] = {
+            k: v for k, v in metrics.get("validation_timesformer", {}).items() if k != "confusion"
+        }
+    if "base" in metrics:  # a head added to an earlier file: that file and how it was made
+        manifest["base"] = metrics["base"]
     manifest_path(target).write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest
 

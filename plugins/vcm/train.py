@@ -34,6 +34,7 @@ import torch.nn.functional as F
 from mlmd.model import VIDEO_TYPES
 
 from .calibration import expected_calibration_error, fit_temperature
+from .changes import ChangesHead, count_head_flops, fit_changes_head, fused_logits, video_changes
 from .classifier import NUMERIC_PRECISIONS
 from .dataset import (
     CACHE_FACTOR,
@@ -89,6 +90,8 @@ class TrainSettings:
     #: float32), 1.5 times as fast on a CPU with native bfloat16 (a 224 px batch of 8 on
     #: one thread: 1.3 s a step against 2.0); validation and export stay float32
     precision: str = "float32"
+    #: also fit the demo's changes head (:mod:`.changes`) beside the trained network
+    changes: bool = True
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -380,25 +383,131 @@ def train(
     if sizes:
         return _export_backbone(model, settings, heads or {}, val_clips, out, metrics)
     temperature = 1.0
+    logits = None
     if len(val_clips):
         logits = predict_logits(model, val_clips, settings)
-        labels = val_clips.labels
         if len(val_clips) >= MIN_CALIBRATION_VIDEOS:
-            temperature = fit_temperature(logits, torch.from_numpy(labels))
+            temperature = fit_temperature(logits, torch.from_numpy(val_clips.labels))
         else:
             metrics["temperature_note"] = (
                 f"not fitted: {len(val_clips)} validation videos, fewer than {MIN_CALIBRATION_VIDEOS}"
             )
-        metrics["validation"] = evaluation(logits, labels, temperature, [it.lighting for it in val_items])
+    metrics["temperature"] = temperature
+    head = None
+    if settings.changes:
+        head = fit_head(train_items, settings.seed, bar)
+    return _export_classifier(model, settings, temperature, head, val_items, logits, out, metrics, bar)
+
+
+def fit_head(train_items: Sequence[VideoItem], seed: int, bar: Bar) -> ChangesHead:
+    """The demo's changes head, fitted on the training videos."""
+    features = changes_features(train_items, bar)
+    return fit_changes_head(features, [it.label for it in train_items], len(VIDEO_TYPES), seed)
+
+
+def changes_features(items: Sequence[VideoItem], bar: Bar) -> np.ndarray:
+    """(N, FEATURES) change features of videos, each decoded as a job decodes its demo."""
+    rows = []
+    for k, it in enumerate(items):
+        rows.append(video_changes(it.path))
+        bar.show("changes", k + 1, len(items))
+    return np.stack(rows)
+
+
+def _export_classifier(
+    model: TimeSformer,
+    settings: TrainSettings,
+    temperature: float,
+    head: ChangesHead | None,
+    val_items: Sequence[VideoItem],
+    logits: torch.Tensor | None,
+    out: Path,
+    metrics: dict,
+    bar: Bar,
+) -> dict:
+    """Validate what the file will classify with (the network, fused with the changes head
+    when there is one, that sum calibrated again), write ``vcm.pt``, metrics and confusion."""
+    fused_temperature = 1.0
+    if logits is not None:
+        labels = np.array([it.label for it in val_items])
+        lighting = [it.lighting for it in val_items]
+        final, final_t = logits, temperature
+        if head is not None:
+            metrics["validation_timesformer"] = evaluation(logits, labels, temperature, lighting)
+            with torch.inference_mode():
+                head_logits = head(torch.from_numpy(changes_features(val_items, bar)))
+            final = fused_logits(logits, temperature, head_logits)
+            if len(val_items) >= MIN_CALIBRATION_VIDEOS:
+                fused_temperature = fit_temperature(final, torch.from_numpy(labels))
+            final_t = fused_temperature
+        metrics["validation"] = evaluation(final, labels, final_t, lighting)
         write_confusion_png(
             out / "confusion.png",
-            confusion_matrix(labels, logits.argmax(1).numpy(), len(VIDEO_TYPES)),
+            confusion_matrix(labels, final.argmax(1).numpy(), len(VIDEO_TYPES)),
             VIDEO_TYPES,
         )
-    metrics["temperature"] = temperature
-    export(model, settings, temperature, out / "vcm.pt", metrics)
+    if head is not None:
+        metrics["changes_head"] = {
+            "parameters": count_parameters(head),
+            "flops": count_head_flops(len(VIDEO_TYPES)),
+            "fused_temperature": fused_temperature,
+        }
+    export(model, settings, temperature, out / "vcm.pt", metrics, head, fused_temperature)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
+
+
+def add_changes_head(
+    base: Path,
+    train_items: Sequence[VideoItem],
+    val_items: Sequence[VideoItem],
+    out: Path,
+    seed: int = 0,
+    threads: int = 2,
+    cache_dir: Path | None = None,
+    command: str = "",
+    progress: bool = True,
+) -> dict:
+    """A trained classifier file (``base``, e.g. a shipped ``vcm.pt``) with a changes head
+    fitted beside its network, which is kept as it is: ``out/vcm.pt`` and its metrics.
+
+    ``train_items`` should be what the base network was trained on and ``val_items`` what
+    it was not (its run's split: the same data, seed and fraction), since the fused output
+    is calibrated on them."""
+    from .classifier import load_weights
+    from .ship import manifest_path, sha256
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(threads)
+    bar = Bar(progress)
+    loaded = load_weights(Path(base))
+    if loaded.changes is not None:
+        raise ValueError(f"{base}: already has a changes head")
+    settings = TrainSettings(
+        model=loaded.config, normalisation=loaded.normalisation, seed=seed, threads=threads
+    )
+    val_clips = Clips(val_items, loaded.config, Path(cache_dir) if cache_dir else out / "cache")
+    logits = predict_logits(loaded.model, val_clips, settings) if len(val_clips) else None
+    described = manifest_path(Path(base))
+    base_manifest = json.loads(described.read_text()) if described.is_file() else {}
+    metrics = {
+        "command": command,
+        "settings": settings.to_dict(),
+        "data": _data_summary(train_items, val_items),
+        "parameters": count_parameters(loaded.model),
+        "flops": count_flops(loaded.config),
+        "temperature": loaded.temperature,
+        "base": {"weights": str(base), "sha256": sha256(Path(base)), "manifest": base_manifest},
+    }
+    for key in ("epochs_run", "best_epoch", "stopped_by"):
+        metrics[key] = base_manifest.get(key)
+    if "pretraining" in base_manifest:
+        metrics["init"] = base_manifest["pretraining"]
+    head = fit_head(train_items, seed, bar)
+    return _export_classifier(
+        loaded.model, settings, loaded.temperature, head, val_items, logits, out, metrics, bar
+    )
 
 
 def _head_sizes(settings: TrainSettings, heads: dict[str, int] | None) -> list[int]:
@@ -471,11 +580,19 @@ def evaluation(logits: torch.Tensor, labels: np.ndarray, temperature: float, lig
 
 
 def export(
-    model: TimeSformer, settings: TrainSettings, temperature: float, path: Path, metrics: dict
+    model: TimeSformer,
+    settings: TrainSettings,
+    temperature: float,
+    path: Path,
+    metrics: dict,
+    head: ChangesHead | None = None,
+    fused_temperature: float = 1.0,
 ) -> None:
     """The classifier file: everything needed to classify, nothing to resume training."""
     torch.save(
         {
+            "changes": None if head is None else {"state_dict": head.state_dict()},
+            "fused_temperature": float(fused_temperature),
             "format": WEIGHTS_FORMAT,
             "classes": list(VIDEO_TYPES),
             "config": settings.model.to_dict(),

@@ -1,0 +1,145 @@
+"""The demo's changes: a second, small head beside the TimeSformer that reads how the
+scene changed over the whole demo, not the eight frames the network sees.
+
+Eight frames 1.2 s apart show the hand at a few moments; they do not show how many
+objects were moved, which is what tells a rearrangement (every object to a new spot,
+two regions of the table changed per object) from a follow-motion demo (one object, two
+regions), or a same-shape demo (2-3 objects into one container) from a simple one (one
+object). The TimeSformer trained on 40 demos a type confuses exactly those pairs. The
+key-frame finder's shrunk samples (:func:`mlmd.keyframes.demo_motion`, 10 a second,
+shared with DETECT) answer it directly, for about a millisecond:
+
+- the motion of every sample over the noise floor, the share of the table changed since
+  START and still to change before END, each averaged over ``BINS`` uniform segments of the
+  demo (so any length and frame rate gives the same vector);
+- how many separate regions differ between START and END (one-hot, 0 to ``MAX_REGIONS``),
+  the share of the table that differs, and how many PAUSE moments the finder found.
+
+The head is a one-hidden-layer MLP on those numbers, standardised by the training set's
+statistics. Its log-probabilities are added to the TimeSformer's calibrated ones (a
+product of the two experts) and the sum is calibrated again on the validation videos.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mlmd.keyframes import CHANGE_CONTRAST, MIN_CHANGE_LEVEL, DemoMotion, changed
+
+BINS = 16
+MAX_REGIONS = 8
+#: a changed region smaller than this (pixels of the 96 px shrunk frame) is noise
+MIN_REGION_PX = 6
+MAX_PAUSES = 8
+FEATURES = 3 * BINS + (MAX_REGIONS + 1) + 2
+HIDDEN = 64
+
+
+def demo_changes(found: DemoMotion) -> np.ndarray:
+    """The feature vector (``FEATURES``, float32) of one demo's motion."""
+    small = found.small
+    first, last = small[0], small[-1]
+    curves = np.stack(
+        [np.log1p(found.motion / found.threshold), changed_share(small, first), changed_share(small, last)]
+    )
+    regions = np.zeros(MAX_REGIONS + 1)
+    regions[min(changed_regions(first, last), MAX_REGIONS)] = 1.0
+    scalars = [100.0 * changed(last, first), min(len(found.pauses), MAX_PAUSES) / 4.0]
+    return np.concatenate([binned(curves, BINS).ravel(), regions, scalars]).astype(np.float32)
+
+
+def changed_share(frames: Sequence[np.ndarray], reference: np.ndarray) -> np.ndarray:
+    """For each shrunk frame, the share of its pixels that differ from ``reference`` by
+    more than the reference's own contrast-relative level (the key-frame finder's
+    measure, its level taken once, from the reference). Frame by frame in OpenCV: numpy's
+    whole-stack arithmetic took six times as long, most of it in fresh temporary memory."""
+    level = change_level(reference)
+    return np.array([np.count_nonzero(cv2.absdiff(f, reference) > level) for f in frames]) / reference.size
+
+
+def change_level(frame: np.ndarray) -> float:
+    """The grey difference that counts as a change in a shrunk frame."""
+    low, high = np.percentile(frame, (1, 99))
+    return max(MIN_CHANGE_LEVEL, CHANGE_CONTRAST * float(high - low))
+
+
+def binned(curves: np.ndarray, bins: int) -> np.ndarray:
+    """(C, N) curves averaged over ``bins`` uniform segments of N: (C, bins)."""
+    n = curves.shape[1]
+    edges = np.linspace(0, n, bins + 1)
+    out = np.empty((curves.shape[0], bins))
+    for b in range(bins):
+        a = min(int(edges[b]), n - 1)
+        z = max(a + 1, int(edges[b + 1]))
+        out[:, b] = curves[:, a:z].mean(axis=1)
+    return out
+
+
+def changed_regions(a: np.ndarray, b: np.ndarray) -> int:
+    """How many separate regions differ between two shrunk frames (by the key-frame
+    finder's contrast-relative measure): an object moved leaves two, where it was and where
+    it is."""
+    mask = (np.abs(a - b) > change_level(a)).astype(np.uint8)
+    _, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    return int(np.sum(stats[1:, cv2.CC_STAT_AREA] >= MIN_REGION_PX))
+
+
+class ChangesHead(nn.Module):
+    """Video-type logits from a demo's change features."""
+
+    def __init__(self, classes: int, mean: np.ndarray | None = None, std: np.ndarray | None = None) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(FEATURES) if mean is None else torch.as_tensor(mean).float())
+        self.register_buffer("std", torch.ones(FEATURES) if std is None else torch.as_tensor(std).float())
+        self.net = nn.Sequential(
+            nn.Linear(FEATURES, HIDDEN), nn.GELU(), nn.Dropout(0.2), nn.Linear(HIDDEN, classes)
+        )
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.net((features - self.mean) / self.std)
+
+
+def fit_changes_head(
+    features: np.ndarray, labels: Sequence[int], classes: int, seed: int, steps: int = 600
+) -> ChangesHead:
+    """Train a head on (N, FEATURES) features, full batch (a few seconds for 200 demos)."""
+    x = torch.as_tensor(np.asarray(features, np.float32))
+    y = torch.as_tensor(np.asarray(labels, np.int64))
+    torch.manual_seed(seed)
+    head = ChangesHead(classes, x.mean(0).numpy(), (x.std(0) + 1e-3).numpy())
+    opt = torch.optim.AdamW(head.parameters(), lr=1e-2, weight_decay=1e-2)
+    head.train()
+    for _ in range(steps):
+        opt.zero_grad()
+        F.cross_entropy(head(x), y, label_smoothing=0.1).backward()
+        opt.step()
+    return head.eval()
+
+
+def fused_logits(
+    video_logits: torch.Tensor, video_temperature: float, head_logits: torch.Tensor
+) -> torch.Tensor:
+    """The two experts' product as logits: the TimeSformer's calibrated log-probabilities
+    plus the head's."""
+    return F.log_softmax(video_logits / video_temperature, dim=-1) + F.log_softmax(head_logits, dim=-1)
+
+
+def count_head_flops(classes: int) -> int:
+    """The head's FLOPs, a multiply-add counted as two as :func:`.model.count_flops` does
+    (standardising, the hidden layer and its GELU, the output layer)."""
+    return 2 * FEATURES + 2 * FEATURES * HIDDEN + 8 * HIDDEN + 2 * HIDDEN * classes
+
+
+def video_changes(video: Path) -> np.ndarray:
+    """The feature vector of a demo video, decoded as a job decodes it."""
+    from mlmd.keyframes import demo_motion
+    from mlmd.video import decode
+
+    return demo_changes(demo_motion(decode(video)))

@@ -1,0 +1,146 @@
+"""The demo's changes head: its features, its training, and a file that carries it."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from mlmd_plugins.vcm import training_items
+from mlmd_plugins.vcm.changes import (
+    FEATURES,
+    MAX_REGIONS,
+    binned,
+    changed_regions,
+    demo_changes,
+    fit_changes_head,
+    video_changes,
+)
+from mlmd_plugins.vcm.classifier import VcmClassifier
+from mlmd_plugins.vcm.model import VcmConfig
+from mlmd_plugins.vcm.ship import ship
+from mlmd_plugins.vcm.toy import write_toy_dataset
+from mlmd_plugins.vcm.train import TrainSettings, add_changes_head, train
+
+from mlmd.components import StageError
+from mlmd.keyframes import demo_motion
+from mlmd.model import VIDEO_TYPES
+from mlmd.video import decode
+
+TINY = VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return write_toy_dataset(tmp_path_factory.mktemp("toy"), 6, size=48)
+
+
+def _table_with(squares: list[tuple[int, int]]) -> np.ndarray:
+    frame = np.full((96, 96), 60.0, np.float32)
+    for x, y in squares:
+        frame[y : y + 8, x : x + 8] = 200.0
+    return frame
+
+
+def test_each_object_moved_leaves_two_changed_regions():
+    start = _table_with([(10, 10), (40, 40), (70, 10)])
+    one_moved = _table_with([(10, 60), (40, 40), (70, 10)])
+    two_moved = _table_with([(10, 60), (40, 40), (70, 60)])
+    assert changed_regions(start, start) == 0
+    assert changed_regions(start, one_moved) == 2
+    assert changed_regions(start, two_moved) == 4
+
+
+def test_curves_are_binned_to_the_same_length_whatever_the_demo_length():
+    for n in (5, 16, 37, 300):
+        curves = np.tile(np.linspace(0.0, 1.0, n), (3, 1))
+        out = binned(curves, 16)
+        assert out.shape == (3, 16)
+        assert np.all(np.diff(out[0]) >= 0)  # a rising curve stays rising
+
+
+def test_a_demo_gives_one_vector_of_every_feature(toy):
+    video = next((toy / "rearrange").glob("*.mp4"))
+    features = video_changes(video)
+    assert features.shape == (FEATURES,) and features.dtype == np.float32
+    assert np.isfinite(features).all()
+    regions = features[48 : 48 + MAX_REGIONS + 1]
+    assert regions.sum() == 1.0  # one-hot: the count of changed regions
+    # the same as reading the job's decoded demo, which the key-frame finder shares
+    assert np.array_equal(features, demo_changes(demo_motion(decode(video))))
+
+
+def test_the_decoded_demos_motion_is_read_once_for_both_stages(toy):
+    video = next((toy / "follow_motion").glob("*.mp4"))
+    decoded = decode(video)
+    assert demo_motion(decoded) is demo_motion(decoded)
+    other = decode(next((toy / "same_shape").glob("*.mp4")))
+    assert demo_motion(other) is not demo_motion(decoded)
+
+
+def test_the_head_learns_features_that_tell_types_apart():
+    rng = np.random.default_rng(0)
+    labels = np.repeat(np.arange(5), 20)
+    features = rng.normal(0.0, 1.0, (100, FEATURES)).astype(np.float32)
+    features[np.arange(100), labels] += 3.0  # one informative feature a type
+    head = fit_changes_head(features, labels, 5, seed=0, steps=200)
+    with torch.inference_mode():
+        predicted = head(torch.from_numpy(features)).argmax(1).numpy()
+    assert (predicted == labels).mean() > 0.9
+
+
+def test_a_trained_file_carries_the_head_and_the_classifier_fuses_it(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    settings = TrainSettings(model=TINY, epochs=2, batch_size=8, lr=2e-3)
+    metrics = train(tr, val, settings, tmp_path / "run", progress=False, log=lambda s: None)
+    assert "validation_timesformer" in metrics and metrics["changes_head"]["parameters"] > 0
+    data = torch.load(tmp_path / "run" / "vcm.pt", weights_only=True)
+    assert data["changes"] is not None
+    clf = VcmClassifier({"weights": str(tmp_path / "run" / "vcm.pt")})
+    clf.activate()  # the warm-up passes read blank changes too
+    video = val[0].path
+    clip, changes = clf.inputs(video)
+    assert changes is not None and changes.shape == (FEATURES,)
+    fused = clf.probabilities_of(clip, changes)
+    assert set(fused) == set(VIDEO_TYPES) and abs(sum(fused.values()) - 1.0) < 1e-6
+    assert clf.probabilities(video) == pytest.approx(fused)
+    # the same network without its head gives other probabilities
+    clf.loaded.changes = None
+    alone = clf.probabilities_of(clip)
+    assert alone != pytest.approx(fused)
+
+
+def test_weights_with_a_head_refuse_a_clip_without_the_demos_changes(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    train(tr, val, TrainSettings(model=TINY, epochs=1), tmp_path / "run", progress=False, log=lambda s: None)
+    clf = VcmClassifier({"weights": str(tmp_path / "run" / "vcm.pt")})
+    clip, _ = clf.inputs(val[0].path)
+    with pytest.raises(StageError, match="changes"):
+        clf.probabilities_of(clip)
+
+
+def test_a_head_is_added_to_an_earlier_file_whose_network_stays_as_it_was(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    settings = TrainSettings(model=TINY, epochs=1, changes=False)
+    train(
+        tr, val, settings, tmp_path / "base", progress=False, command="mlmd train vcm toy", log=lambda s: None
+    )
+    base = tmp_path / "base" / "vcm.pt"
+    assert torch.load(base, weights_only=True)["changes"] is None
+    shipped = ship(tmp_path / "base", tmp_path / "weights")
+    metrics = add_changes_head(
+        tmp_path / "weights" / "vcm.pt", tr, val, tmp_path / "added", command="added", progress=False
+    )
+    before = torch.load(base, weights_only=True)
+    after = torch.load(tmp_path / "added" / "vcm.pt", weights_only=True)
+    assert after["changes"] is not None
+    assert all(torch.equal(before["state_dict"][k], v) for k, v in after["state_dict"].items())
+    assert after["temperature"] == before["temperature"]
+    assert metrics["base"]["sha256"] == shipped["sha256"]
+    assert metrics["base"]["manifest"]["command"] == "mlmd train vcm toy"
+    manifest = ship(tmp_path / "added", tmp_path / "weights", name="vcm_c.pt")
+    assert manifest["base"]["sha256"] == shipped["sha256"] and manifest["command"] == "added"
+    assert json.loads((tmp_path / "weights" / "vcm_c.manifest.json").read_text())["changes_head"]
+    with pytest.raises(ValueError, match="already has a changes head"):
+        add_changes_head(tmp_path / "added" / "vcm.pt", tr, val, tmp_path / "again", progress=False)
