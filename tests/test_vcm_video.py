@@ -63,6 +63,20 @@ def test_letterbox_keeps_the_aspect_ratio_with_black_bars():
     assert out[0, 32, 0] == 0 and out[63, 32, 0] == 0
 
 
+def test_a_large_frame_is_halved_first_and_looks_as_if_scaled_at_once():
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (640, 640, 3)).astype(np.uint8), (9, 9), 3)
+    img[200:260, 300:340] = (250, 40, 40)  # a part: it keeps its colour and place
+    direct = cv2.resize(img, (224, 224), interpolation=cv2.INTER_AREA)
+    out = letterbox(img, 224)
+    assert out.shape == direct.shape
+    assert np.abs(out.astype(int) - direct).mean() < 1.0
+    assert tuple(out[80, 112]) == pytest.approx((250, 40, 40), abs=3)
+    tall = letterbox(np.full((900, 450, 3), 200, np.uint8), 224)  # the aspect ratio kept
+    columns = np.nonzero(tall[112, :, 0] > 100)[0]
+    assert columns.min() == 56 and columns.max() == 167
+
+
 def test_read_frames_returns_the_asked_frames_in_the_asked_order(tmp_path):
     path = tmp_path / "n.avi"
     _numbered_video(path, 20)

@@ -63,11 +63,13 @@ def pin_ends(indices: np.ndarray, frame_count: int, ends: bool) -> np.ndarray:
 
 def letterbox(image: np.ndarray, size: int) -> np.ndarray:
     """Scale ``image`` to fit a ``size`` square keeping its aspect ratio, pad with black."""
-    # Striding a frame of more than twice the size first makes the area resize several
-    # times cheaper (a 640 px demo frame to 112 px: 2.6 -> 0.7 ms); little detail is lost.
-    stride = max(1, max(image.shape[:2]) // (2 * size))
-    if stride > 1:
-        image = image[::stride, ::stride]
+    # A frame of twice the size or more is first halved (area-averaged 2x2, OpenCV's fast
+    # path) until it is not: the area resize by a factor that is not whole is several
+    # times slower (a 640 px RGB demo frame to 224 px: 3.8 ms direct, 1.3 ms halved
+    # first, a mean difference of 0.2 grey levels).
+    while max(image.shape[:2]) >= 2 * size and min(image.shape[:2]) >= 2:
+        h, w = image.shape[:2]
+        image = cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
     h, w = image.shape[:2]
     scale = size / max(h, w)
     nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
