@@ -22,10 +22,11 @@ from mlmd_plugins.vcm.model import VcmConfig
 from mlmd_plugins.vcm.ship import ship
 from mlmd_plugins.vcm.toy import write_toy_dataset
 from mlmd_plugins.vcm.train import TrainSettings, add_changes_head, train
+from mlmd_plugins.vcm.video import probe
 
 from mlmd.components import StageError
 from mlmd.keyframes import demo_motion
-from mlmd.model import VIDEO_TYPES
+from mlmd.model import VIDEO_TYPES, Demo, JobRequest
 from mlmd.video import decode
 
 TINY = VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2)
@@ -105,6 +106,10 @@ def test_a_trained_file_carries_the_head_and_the_classifier_fuses_it(toy, tmp_pa
     fused = clf.probabilities_of(clip, changes)
     assert set(fused) == set(VIDEO_TYPES) and abs(sum(fused.values()) - 1.0) < 1e-6
     assert clf.probabilities(video) == pytest.approx(fused)
+    count, fps = probe(video)
+    demo = Demo(video=video, fps=fps, frame_count=count, width=48, height=48)
+    label = clf.classify(demo, JobRequest(job_id="j1", folder=tmp_path))
+    assert label.probabilities == pytest.approx(fused)  # a job's label is the fused one
     # the same network without its head gives other probabilities
     clf.loaded.changes = None
     alone = clf.probabilities_of(clip)

@@ -207,13 +207,15 @@ class VcmClassifier(Component):
         from the demo as the core decodes it for every stage (:mod:`mlmd.video`)."""
         from mlmd.video import decode
 
+        decoded = decode(video)
+        return self._clip_of(decoded), self._changes_of(decoded)
+
+    def _clip_of(self, decoded) -> np.ndarray:
         from .video import letterbox, sample_indices
 
         cfg = self._loaded().config
-        decoded = decode(video)
         wanted = sample_indices(decoded.frame_count, cfg.frames, ends=cfg.keeps_ends)
-        clip = np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
-        return clip, self._changes_of(decoded)
+        return np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
 
     def _changes_of(self, decoded) -> np.ndarray | None:
         if self._loaded().changes is None:
@@ -253,6 +255,10 @@ class VcmClassifier(Component):
     def probabilities_of(self, clip: np.ndarray, changes: np.ndarray | None = None) -> dict[str, float]:
         """Calibrated probabilities for a clip already sampled: uint8 (frames, size, size, 3),
         and the demo's change features for weights with a changes head."""
+        return self._fused(self._network(clip), changes)
+
+    def _network(self, clip: np.ndarray):
+        """The network's calibrated probabilities (a tensor), every test-time view averaged."""
         import torch
 
         from .video import normalise
@@ -263,10 +269,18 @@ class VcmClassifier(Component):
         x = torch.from_numpy(normalise(clip, loaded.normalisation)).unsqueeze(0)
         x = torch.cat([view(x, turns, mirror) for turns, mirror in VIEWS[self.views]])
         with torch.inference_mode():
-            p = torch.softmax(loaded.model(x) / loaded.temperature, dim=1).mean(dim=0)
-            if loaded.changes is not None:
-                if changes is None:
-                    raise StageError("vcm: these weights read the demo's changes, and none were given")
+            return torch.softmax(loaded.model(x) / loaded.temperature, dim=1).mean(dim=0)
+
+    def _fused(self, p, changes: np.ndarray | None) -> dict[str, float]:
+        """The network's probabilities ``p`` fused with the changes head's (when the weights
+        have one), as a dict over the video types."""
+        import torch
+
+        loaded = self._loaded()
+        if loaded.changes is not None:
+            if changes is None:
+                raise StageError("vcm: these weights read the demo's changes, and none were given")
+            with torch.inference_mode():
                 head = loaded.changes(torch.from_numpy(np.asarray(changes, np.float32)).unsqueeze(0))[0]
                 fused = torch.log(p.clamp_min(1e-12)) + torch.log_softmax(head, dim=0)
                 p = torch.softmax(fused / loaded.fused_temperature, dim=0)
@@ -276,7 +290,13 @@ class VcmClassifier(Component):
         return probs
 
     def classify(self, demo: Demo, job: JobRequest) -> TaskLabel:
-        probs = self.probabilities_of(*self.decoded_inputs(demo.video))
+        from mlmd.video import decode
+
+        # the network first, the demo's changes after: in a job the key-frame finder,
+        # beside CLASSIFY, shrinks the samples the changes are read from meanwhile
+        decoded = decode(demo.video)
+        p = self._network(self._clip_of(decoded))
+        probs = self._fused(p, self._changes_of(decoded))
         video_type = max(probs, key=probs.__getitem__)
         try:
             task = task_of_video_type(video_type, job)
