@@ -1,4 +1,4 @@
-"""Shared fixtures: the test cell plugin installed through a real entry point."""
+"""Shared fixtures: the test cell plugin installed through a real entry point, toy videos."""
 
 from __future__ import annotations
 
@@ -24,3 +24,11 @@ def with_testcell(testcell_site: list[Path], monkeypatch: pytest.MonkeyPatch) ->
         monkeypatch.syspath_prepend(str(path))
     for var in ("MLMD_TEST_SLEEP", "MLMD_TEST_FAIL", "MLMD_TEST_CONFIDENCE"):
         monkeypatch.delenv(var, raising=False)
+
+
+@pytest.fixture(scope="session")
+def toy(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Six toy videos of each video type (``mlmd_plugins.vcm.toy``), 48 px: read only."""
+    from mlmd_plugins.vcm.toy import write_toy_dataset
+
+    return write_toy_dataset(tmp_path_factory.mktemp("toy"), 6, size=48)

@@ -20,7 +20,6 @@ from mlmd_plugins.vcm.changes import (
 from mlmd_plugins.vcm.classifier import VcmClassifier
 from mlmd_plugins.vcm.model import VcmConfig
 from mlmd_plugins.vcm.ship import ship
-from mlmd_plugins.vcm.toy import write_toy_dataset
 from mlmd_plugins.vcm.train import TrainSettings, add_changes_head, train
 from mlmd_plugins.vcm.video import probe
 
@@ -30,11 +29,6 @@ from mlmd.model import VIDEO_TYPES, Demo, JobRequest
 from mlmd.video import decode
 
 TINY = VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2)
-
-
-@pytest.fixture(scope="module")
-def toy(tmp_path_factory):
-    return write_toy_dataset(tmp_path_factory.mktemp("toy"), 6, size=48)
 
 
 def _table_with(squares: list[tuple[int, int]]) -> np.ndarray:

@@ -32,11 +32,6 @@ from mlmd.components import StageError
 TINY = VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2)
 
 
-@pytest.fixture(scope="module")
-def toy(tmp_path_factory):
-    return write_toy_dataset(tmp_path_factory.mktemp("toy"), 6, size=48)
-
-
 def test_scan_reads_class_folders_and_manifest(toy):
     items = scan(toy)
     assert len(items) == 30
