@@ -29,12 +29,18 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mlmd.components import Component, ComponentContext, StageError
 from mlmd.config import ConfigError
 from mlmd.model import VIDEO_TYPES, Demo, JobRequest, TaskLabel, task_of_video_type
+
+if TYPE_CHECKING:  # torch is imported only when a classifier is configured
+    from mlmd.video import DecodedDemo
+
+    from .changes import ChangesHead
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "vcm.pt"
 #: what a network can be run or trained in; the classifier also takes ``auto``
@@ -73,7 +79,7 @@ class LoadedModel:
     normalisation: str
     #: the demo's changes head (:mod:`.changes`) and the temperature of the fused output,
     #: in files written since session 14; None: the TimeSformer alone
-    changes: object | None = None
+    changes: ChangesHead | None = None
     fused_temperature: float = 1.0
 
 
@@ -202,22 +208,16 @@ class VcmClassifier(Component):
         for _ in range(WARM_UP_PASSES):
             self.probabilities_of(blank, still)
 
-    def decoded_inputs(self, video: Path) -> tuple[np.ndarray, np.ndarray | None]:
-        """The clip and, for weights with a changes head, the demo's change features, both
-        from the demo as the core decodes it for every stage (:mod:`mlmd.video`)."""
-        from mlmd.video import decode
-
-        decoded = decode(video)
-        return self._clip_of(decoded), self._changes_of(decoded)
-
-    def _clip_of(self, decoded) -> np.ndarray:
+    def _clip_of(self, decoded: DecodedDemo) -> np.ndarray:
+        """The clip from the demo as the core decodes it once for all stages
+        (:mod:`mlmd.video`: frames within 50 ms of each segment's middle)."""
         from .video import letterbox, sample_indices
 
         cfg = self._loaded().config
         wanted = sample_indices(decoded.frame_count, cfg.frames, ends=cfg.keeps_ends)
         return np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
 
-    def _changes_of(self, decoded) -> np.ndarray | None:
+    def _changes_of(self, decoded: DecodedDemo) -> np.ndarray | None:
         if self._loaded().changes is None:
             return None
         from mlmd.keyframes import demo_motion
@@ -233,7 +233,10 @@ class VcmClassifier(Component):
 
         loaded = self._loaded()
         if loaded.changes is not None:
-            return self.decoded_inputs(video)
+            from mlmd.video import decode
+
+            decoded = decode(video)
+            return self._clip_of(decoded), self._changes_of(decoded)
         cfg = loaded.config
         count = frame_count if frame_count and frame_count > 0 else probe(video)[0]
         if count <= 0:

@@ -13,7 +13,9 @@ One run lives in an output folder::
 
 AdamW with linear warm-up and cosine decay per step, label smoothing, early stopping on
 validation accuracy (ties broken by validation loss), temperature scaling fitted on the
-validation logits after training.
+validation logits after training. Then the demo's changes head (:mod:`.changes`) is fitted
+on the training videos and the fused output calibrated on the validation ones; it can also
+be fitted beside an earlier file's network alone (:func:`add_changes_head`).
 """
 
 from __future__ import annotations
@@ -493,7 +495,8 @@ def add_changes_head(
     base_manifest = json.loads(described.read_text()) if described.is_file() else {}
     metrics = {
         "command": command,
-        "settings": settings.to_dict(),
+        # what decides this run: the head's seed; the network's own settings are the base's
+        "settings": {"seed": seed, "threads": threads, "model": loaded.config.to_dict()},
         "data": _data_summary(train_items, val_items),
         "parameters": count_parameters(loaded.model),
         "flops": count_flops(loaded.config),
