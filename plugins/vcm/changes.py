@@ -7,7 +7,7 @@ two regions of the table changed per object) from a follow-motion demo (one obje
 regions), or a same-shape demo (2-3 objects into one container) from a simple one (one
 object). The TimeSformer trained on 40 demos a type confuses exactly those pairs. The
 key-frame finder's shrunk samples (:func:`mlmd.keyframes.demo_motion`, 10 a second,
-shared with DETECT) answer it directly, for about a millisecond:
+shared with DETECT) answer it directly, for about 3 ms a demo:
 
 - the motion of every sample over the noise floor, the share of the table changed since
   START and still to change before END, each averaged over ``BINS`` uniform segments of the
@@ -123,12 +123,10 @@ def fit_changes_head(
     return head.eval()
 
 
-def fused_logits(
-    video_logits: torch.Tensor, video_temperature: float, head_logits: torch.Tensor
-) -> torch.Tensor:
-    """The two experts' product as logits: the TimeSformer's calibrated log-probabilities
-    plus the head's."""
-    return F.log_softmax(video_logits / video_temperature, dim=-1) + F.log_softmax(head_logits, dim=-1)
+def fused_logits(network_log_p: torch.Tensor, head_logits: torch.Tensor) -> torch.Tensor:
+    """The two experts' product as logits: the network's calibrated log-probabilities plus
+    the head's."""
+    return network_log_p + F.log_softmax(head_logits, dim=-1)
 
 
 def count_head_flops(classes: int) -> int:

@@ -283,9 +283,11 @@ class VcmClassifier(Component):
         if loaded.changes is not None:
             if changes is None:
                 raise StageError("vcm: these weights read the demo's changes, and none were given")
+            from .changes import fused_logits
+
             with torch.inference_mode():
                 head = loaded.changes(torch.from_numpy(np.asarray(changes, np.float32)).unsqueeze(0))[0]
-                fused = torch.log(p.clamp_min(1e-12)) + torch.log_softmax(head, dim=0)
+                fused = fused_logits(torch.log(p.clamp_min(1e-12)), head)
                 p = torch.softmax(fused / loaded.fused_temperature, dim=0)
         probs = {vt: 0.0 for vt in VIDEO_TYPES}
         for name, value in zip(loaded.classes, p.double().numpy(), strict=True):

@@ -438,7 +438,7 @@ def _export_classifier(
             metrics["validation_timesformer"] = evaluation(logits, labels, temperature, lighting)
             with torch.inference_mode():
                 head_logits = head(torch.from_numpy(changes_features(val_items, bar)))
-            final = fused_logits(logits, temperature, head_logits)
+            final = fused_logits(F.log_softmax(logits / temperature, dim=1), head_logits)
             if len(val_items) >= MIN_CALIBRATION_VIDEOS:
                 fused_temperature = fit_temperature(final, torch.from_numpy(labels))
             final_t = fused_temperature
