@@ -20,7 +20,13 @@ from mlmd_plugins.vcm.changes import (
 from mlmd_plugins.vcm.classifier import VcmClassifier
 from mlmd_plugins.vcm.model import VcmConfig
 from mlmd_plugins.vcm.ship import ship
-from mlmd_plugins.vcm.train import TrainSettings, add_changes_head, train
+from mlmd_plugins.vcm.train import (
+    MIN_CALIBRATION_VIDEOS,
+    UNCALIBRATED_FUSED_TEMPERATURE,
+    TrainSettings,
+    add_changes_head,
+    train,
+)
 from mlmd_plugins.vcm.video import probe
 
 from mlmd.components import StageError
@@ -92,6 +98,9 @@ def test_a_trained_file_carries_the_head_and_the_classifier_fuses_it(toy, tmp_pa
     assert "validation_timesformer" in metrics and metrics["changes_head"]["parameters"] > 0
     data = torch.load(tmp_path / "run" / "vcm.pt", weights_only=True)
     assert data["changes"] is not None
+    # 6 validation videos are too few to calibrate the product on: the experts are pooled
+    assert len(val) < MIN_CALIBRATION_VIDEOS
+    assert data["fused_temperature"] == UNCALIBRATED_FUSED_TEMPERATURE == 2.0
     clf = VcmClassifier({"weights": str(tmp_path / "run" / "vcm.pt")})
     clf.activate()  # the warm-up passes read blank changes too
     video = val[0].path

@@ -60,6 +60,12 @@ WEIGHTS_FORMAT = 1
 #: demos whose true type got under 5 % (54 against 27 at T = 1) and raised the NLL from
 #: 0.84 to 1.22.
 MIN_CALIBRATION_VIDEOS = 25
+#: The fused output's temperature where there are too few videos to fit one: the two
+#: experts' log-probabilities averaged (a logarithmic pool whose weights sum to one) rather
+#: than summed, since two experts sure of the same wrong type are certain of it summed.
+#: With the 10-a-type head, MLM(S) in the simulated cell held 27 of 600 jobs for the
+#: operator summed, 22 pooled (595 of 600 succeed without the head): it is not shipped.
+UNCALIBRATED_FUSED_TEMPERATURE = 2.0
 
 
 @dataclass(frozen=True)
@@ -429,7 +435,7 @@ def _export_classifier(
 ) -> dict:
     """Validate what the file will classify with (the network, fused with the changes head
     when there is one, that sum calibrated again), write ``vcm.pt``, metrics and confusion."""
-    fused_temperature = 1.0
+    fused_temperature = UNCALIBRATED_FUSED_TEMPERATURE
     if logits is not None:
         labels = np.array([it.label for it in val_items])
         lighting = [it.lighting for it in val_items]
