@@ -91,6 +91,23 @@ def test_the_head_learns_features_that_tell_types_apart():
     assert (predicted == labels).mean() > 0.9
 
 
+def test_a_feature_no_training_demo_had_does_not_make_the_head_certain():
+    # e.g. seven changed regions, where the training demos had 1-6: its one-hot column was
+    # always 0, and standardised by that ~0 spread it turned a demo into a certainty
+    rng = np.random.default_rng(1)
+    labels = np.repeat(np.arange(5), 8)
+    features = rng.normal(0.0, 1.0, (40, FEATURES)).astype(np.float32)
+    unseen = 48 + 7
+    features[:, unseen] = 0.0
+    head = fit_changes_head(features, labels, 5, seed=0, steps=200)
+    demo = features[:1].copy()
+    odd = demo.copy()
+    odd[0, unseen] = 1.0
+    with torch.inference_mode():
+        shift = (head(torch.from_numpy(odd)) - head(torch.from_numpy(demo))).abs().max()
+    assert float(shift) < 2.0
+
+
 def test_a_trained_file_carries_the_head_and_the_classifier_fuses_it(toy, tmp_path):
     tr, val = training_items(toy, None, 0.2, 0)
     settings = TrainSettings(model=TINY, epochs=2, batch_size=8, lr=2e-3)

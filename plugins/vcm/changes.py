@@ -113,7 +113,11 @@ def fit_changes_head(
     x = torch.as_tensor(np.asarray(features, np.float32))
     y = torch.as_tensor(np.asarray(labels, np.int64))
     torch.manual_seed(seed)
-    head = ChangesHead(classes, x.mean(0).numpy(), (x.std(0) + 1e-3).numpy())
+    std = x.std(0)
+    # a feature the training demos never varied (a region count none of them had) is
+    # not scaled up: standardised by its ~0 spread, a demo that has it read as certain
+    std = torch.where(std > 1e-6, std + 1e-3, torch.ones_like(std))
+    head = ChangesHead(classes, x.mean(0).numpy(), std.numpy())
     opt = torch.optim.AdamW(head.parameters(), lr=1e-2, weight_decay=1e-2)
     head.train()
     for _ in range(steps):
