@@ -64,9 +64,14 @@ def _small(bgr: np.ndarray) -> np.ndarray:
 
 def changed(a: np.ndarray, b: np.ndarray) -> float:
     """The fraction of pixels that differ between two shrunk frames, relative to their contrast."""
-    low, high = np.percentile(a, (1, 99))
-    level = max(MIN_CHANGE_LEVEL, CHANGE_CONTRAST * float(high - low))
-    return float(np.mean(np.abs(a - b) > level))
+    return float(np.mean(np.abs(a - b) > change_level(a)))
+
+
+def change_level(frame: np.ndarray) -> float:
+    """The grey difference that counts as a change in a shrunk frame: a share of its own
+    contrast, and never below ``MIN_CHANGE_LEVEL``."""
+    low, high = np.percentile(frame, (1, 99))
+    return max(MIN_CHANGE_LEVEL, CHANGE_CONTRAST * float(high - low))
 
 
 def still_runs(motion: np.ndarray, threshold: float, min_len: int) -> list[tuple[int, int]]:

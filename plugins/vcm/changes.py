@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mlmd.keyframes import CHANGE_CONTRAST, MIN_CHANGE_LEVEL, DemoMotion, changed
+from mlmd.keyframes import DemoMotion, change_level, changed
 
 BINS = 16
 MAX_REGIONS = 8
@@ -62,12 +62,6 @@ def changed_share(frames: Sequence[np.ndarray], reference: np.ndarray) -> np.nda
     whole-stack arithmetic took six times as long, most of it in fresh temporary memory."""
     level = change_level(reference)
     return np.array([np.count_nonzero(cv2.absdiff(f, reference) > level) for f in frames]) / reference.size
-
-
-def change_level(frame: np.ndarray) -> float:
-    """The grey difference that counts as a change in a shrunk frame."""
-    low, high = np.percentile(frame, (1, 99))
-    return max(MIN_CHANGE_LEVEL, CHANGE_CONTRAST * float(high - low))
 
 
 def binned(curves: np.ndarray, bins: int) -> np.ndarray:
