@@ -53,13 +53,18 @@ class StillMoment:
 
 def _small(bgr: np.ndarray) -> np.ndarray:
     # Grey first (converting a whole contiguous frame is fast, copying a strided view is
-    # not), then a Gaussian pyramid halves it without aliasing, then the area resize:
-    # 16 ms for a 9 s demo's 88 samples, where striding the colour frame took 46.
-    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-    while min(grey.shape[:2]) >= 2 * SMALL:
-        grey = cv2.pyrDown(grey)
-    small = cv2.resize(grey, (SMALL, SMALL), interpolation=cv2.INTER_AREA)
+    # not), then shrunk: 16 ms for a 9 s demo's 88 samples, where striding the colour
+    # frame took 46.
+    small = shrink(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), SMALL)
     return cv2.GaussianBlur(small.astype(np.float32), (5, 5), 0)
+
+
+def shrink(image: np.ndarray, size: int) -> np.ndarray:
+    """``image`` as a ``size`` square: a Gaussian pyramid halves it without aliasing while
+    it is at least twice as large, then an area resize."""
+    while min(image.shape[:2]) >= 2 * size:
+        image = cv2.pyrDown(image)
+    return cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
 
 
 def changed(a: np.ndarray, b: np.ndarray) -> float:

@@ -15,14 +15,17 @@ from mlmd_plugins.vcm.changes import (
     changed_regions,
     demo_changes,
     fit_changes_head,
+    settle_events,
+    still_features,
     video_changes,
 )
-from mlmd_plugins.vcm.classifier import VcmClassifier
+from mlmd_plugins.vcm.classifier import VcmClassifier, load_weights
 from mlmd_plugins.vcm.model import VcmConfig
+from mlmd_plugins.vcm.places import KINDS, PLACE_FEATURES, changed_places, place_features
 from mlmd_plugins.vcm.ship import ship
 from mlmd_plugins.vcm.train import (
     MIN_CALIBRATION_VIDEOS,
-    UNCALIBRATED_FUSED_TEMPERATURE,
+    UNCALIBRATED_POOL_WEIGHTS,
     TrainSettings,
     add_changes_head,
     train,
@@ -30,7 +33,8 @@ from mlmd_plugins.vcm.train import (
 from mlmd_plugins.vcm.video import probe
 
 from mlmd.components import StageError
-from mlmd.keyframes import demo_motion
+from mlmd.config import ConfigError
+from mlmd.keyframes import DemoMotion, demo_motion
 from mlmd.model import VIDEO_TYPES, Demo, JobRequest
 from mlmd.video import decode
 
@@ -69,7 +73,7 @@ def test_a_demo_gives_one_vector_of_every_feature(toy):
     regions = features[48 : 48 + MAX_REGIONS + 1]
     assert regions.sum() == 1.0  # one-hot: the count of changed regions
     # the same as reading the job's decoded demo, which the key-frame finder shares
-    assert np.array_equal(features, demo_changes(demo_motion(decode(video))))
+    assert np.array_equal(features, demo_changes(decode(video)))
 
 
 def test_the_decoded_demos_motion_is_read_once_for_both_stages(toy):
@@ -117,7 +121,8 @@ def test_a_trained_file_carries_the_head_and_the_classifier_fuses_it(toy, tmp_pa
     assert data["changes"] is not None
     # 6 validation videos are too few to calibrate the product on: the experts are pooled
     assert len(val) < MIN_CALIBRATION_VIDEOS
-    assert data["fused_temperature"] == UNCALIBRATED_FUSED_TEMPERATURE == 2.0
+    assert data["changes"]["pool_weights"] == list(UNCALIBRATED_POOL_WEIGHTS) == [0.5, 0.5]
+    assert data["changes"]["features"] == FEATURES
     clf = VcmClassifier({"weights": str(tmp_path / "run" / "vcm.pt")})
     clf.activate()  # the warm-up passes read blank changes too
     video = val[0].path
@@ -167,5 +172,77 @@ def test_a_head_is_added_to_an_earlier_file_whose_network_stays_as_it_was(toy, t
     manifest = ship(tmp_path / "added", tmp_path / "weights", name="vcm_c.pt")
     assert manifest["base"]["sha256"] == shipped["sha256"] and manifest["command"] == "added"
     assert json.loads((tmp_path / "weights" / "vcm_c.manifest.json").read_text())["changes_head"]
-    with pytest.raises(ValueError, match="already has a changes head"):
-        add_changes_head(tmp_path / "added" / "vcm.pt", tr, val, tmp_path / "again", progress=False)
+    # a file with a head is a base too: its head is replaced, its network kept
+    add_changes_head(tmp_path / "added" / "vcm.pt", tr, val, tmp_path / "again", progress=False)
+    again = torch.load(tmp_path / "again" / "vcm.pt", weights_only=True)
+    assert all(torch.equal(before["state_dict"][k], v) for k, v in again["state_dict"].items())
+
+
+def test_a_head_that_reads_other_features_is_refused_with_the_way_to_refit_it(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    train(tr, val, TrainSettings(model=TINY, epochs=1), tmp_path / "run", progress=False, log=lambda s: None)
+    data = torch.load(tmp_path / "run" / "vcm.pt", weights_only=True)
+    del data["changes"]["features"]  # as session 14 wrote them: 59 features
+    torch.save(data, tmp_path / "old.pt")
+    with pytest.raises(ConfigError, match=r"59 features.*--base") as err:
+        VcmClassifier({"weights": str(tmp_path / "old.pt")}).configure()
+    assert "old.pt" in str(err.value)
+    # the network alone still loads, for --base to fit a new head beside it
+    assert load_weights(tmp_path / "old.pt", head=False).changes is None
+
+
+def _scene(parts: list[tuple[int, int]], container: tuple[int, int] = (200, 200)) -> np.ndarray:
+    """A 320 px BGR frame: a table with a light gradient, a container (a 64 px square of
+    its own colour) and 12 px parts."""
+    frame = np.empty((320, 320, 3), np.uint8)
+    frame[:] = (np.array([90, 110, 130]) + np.linspace(0, 20, 320)[:, None, None]).astype(np.uint8)
+    cx, cy = container
+    frame[cy : cy + 64, cx : cx + 64] = (40, 50, 170)
+    for x, y in parts:
+        frame[y : y + 12, x : x + 12] = (230, 230, 230)
+    return frame
+
+
+def test_a_part_moved_on_the_table_left_one_place_and_arrived_at_another_both_table():
+    start = _scene([(40, 40), (120, 60)])
+    places = changed_places(start, _scene([(40, 160), (120, 60)]))
+    assert sorted(p.kind for p in places) == ["arrived", "left"]
+    assert not any(p.in_container for p in places)
+
+
+def test_a_part_put_into_the_container_arrived_in_it():
+    start = _scene([(40, 40), (120, 60)])
+    places = changed_places(start, _scene([(226, 226), (120, 60)]))
+    by_kind = {p.kind: p for p in places}
+    assert set(by_kind) == {"left", "arrived"}
+    assert by_kind["arrived"].in_container and not by_kind["left"].in_container
+    counts = place_features(places)[: 2 * len(KINDS)].reshape(len(KINDS), 2) * 3
+    assert counts[KINDS.index("left")].tolist() == [1, 0]
+    assert counts[KINDS.index("arrived")].tolist() == [0, 1]
+    assert place_features([]).shape == (PLACE_FEATURES,)
+
+
+def _samples(moves: list[tuple[int, int]], length: int = 60) -> tuple[np.ndarray, ...]:
+    """Shrunk 96 px samples of a table where each (sample, part) moves one part away."""
+    frames = []
+    for t in range(length):
+        squares = [(10 + 25 * k, 60 if any(s <= t and p == k for s, p in moves) else 10) for k in range(3)]
+        frames.append(_table_with(squares))
+    return tuple(frames)
+
+
+def test_each_carry_is_one_time_the_changed_regions_settled():
+    assert settle_events(_samples([(20, 0)])) == 1
+    assert settle_events(_samples([(15, 0), (40, 2)])) == 2
+    assert settle_events(_samples([])) == 0
+
+
+def test_a_long_still_moment_counts_as_a_held_position():
+    small = _samples([(20, 0)])
+    motion = np.full(len(small), 5.0)
+    motion[0] = 0.0
+    motion[30:40] = 0.1  # one second still: a position held
+    motion[10:12] = 0.1  # a fifth of a second: a grasp
+    found = DemoMotion(small, motion, 1.0, ())
+    held_half, held_long, longest = still_features(found)[:3]
+    assert held_half * 4 == 1 and held_long * 4 == 1 and longest == pytest.approx(1.0)

@@ -76,7 +76,7 @@ def test_shipped_changes_heads_are_described_with_the_network_they_were_added_to
     assert (loaded.changes is not None) == ("changes_head" in m)
     if loaded.changes is None:
         return
-    assert loaded.fused_temperature == pytest.approx(m["changes_head"]["fused_temperature"])
+    assert list(loaded.pool_weights) == pytest.approx(m["changes_head"]["pool_weights"])
     assert count_parameters(loaded.changes) == m["changes_head"]["parameters"]
     # the network came from an earlier file: its hash and how it was made are kept
     base = m["base"]

@@ -4,6 +4,8 @@ The network's ranking is left alone; only its confidence changes. The temperatur
 fitted by minimising the validation negative log-likelihood over log T (so T stays
 positive), within bounds: with a handful of validation videos all classified right, the
 unbounded optimum is T -> 0, an overconfident classifier, so T is kept in [0.5, 10].
+Two experts (the network and the demo's changes head) are pooled with a weight each,
+fitted the same way (:func:`fit_pool_weights`).
 """
 
 from __future__ import annotations
@@ -51,3 +53,31 @@ def expected_calibration_error(probs: torch.Tensor, labels: torch.Tensor, bins: 
         if m.any():
             ece += float(m.double().mean()) * abs(float(correct[m].mean()) - float(conf[m].double().mean()))
     return ece
+
+
+#: the second expert's weight relative to the first is searched over this range
+POOL_RATIO_BOUNDS = (0.25, 4.0)
+
+
+def fit_pool_weights(
+    first_log_p: torch.Tensor, second_log_p: torch.Tensor, labels: torch.Tensor, steps: int = 25
+) -> tuple[float, float]:
+    """The weights (a, b) of a calibrated logarithmic pool of two experts'
+    log-probabilities, softmax(a * first + b * second).
+
+    In two steps, so that validation videos all classified right cannot drive the weights
+    up to certainty: the ratio b / a minimising the NLL with the weights summing to two (a
+    grid over ``POOL_RATIO_BOUNDS``: it decides which expert leads where they disagree),
+    then a temperature for that sum, bounded as :func:`fit_temperature`'s."""
+    if len(labels) == 0:
+        return 1.0, 1.0
+    first, second = first_log_p.detach().double(), second_log_p.detach().double()
+    lo, hi = (float(torch.log(torch.tensor(b))) for b in POOL_RATIO_BOUNDS)
+
+    def pooled(ratio: float) -> torch.Tensor:
+        return (2.0 * first + 2.0 * ratio * second) / (1.0 + ratio)
+
+    ratios = [float(r) for r in torch.exp(torch.linspace(lo, hi, steps, dtype=torch.float64))]
+    ratio = min(ratios, key=lambda r: float(F.cross_entropy(pooled(r), labels)))
+    t = fit_temperature(pooled(ratio), labels)
+    return 2.0 / ((1.0 + ratio) * t), 2.0 * ratio / ((1.0 + ratio) * t)

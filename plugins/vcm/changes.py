@@ -13,11 +13,19 @@ shared with DETECT) answer it directly, for about 3 ms a demo:
   START and still to change before END, each averaged over ``BINS`` uniform segments of the
   demo (so any length and frame rate gives the same vector);
 - how many separate regions differ between START and END (one-hot, 0 to ``MAX_REGIONS``),
-  the share of the table that differs, and how many PAUSE moments the finder found.
+  the share of the table that differs, and how many PAUSE moments the finder found;
+- the demo's still moments (:func:`still_features`): how many last half a second and
+  0.8 s and how long the longest does (the operator holds still at each shown position,
+  tasks 4 and 6; a grasp is shorter), in how many an object stands apart from the hand
+  where it is neither at START nor at END (an intermediate position), and how many
+  separate times the changed regions settled into their END state (one per carry);
+- where the moved objects went, on the table or into a container, read from START and
+  END at a higher resolution (:mod:`.places`).
 
 The head is a one-hidden-layer MLP on those numbers, standardised by the training set's
-statistics. Its log-probabilities are added to the TimeSformer's calibrated ones (a
-product of the two experts) and the sum is calibrated again on the validation videos.
+statistics. Its log-probabilities and the TimeSformer's calibrated ones are added, each
+with its own weight fitted on the validation videos (a weighted product of the two
+experts; the head, reading the whole demo, earns about twice the network's weight).
 """
 
 from __future__ import annotations
@@ -31,19 +39,38 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mlmd.keyframes import DemoMotion, change_level, changed
+from mlmd.keyframes import DemoMotion, change_level, changed, demo_motion, still_runs
+from mlmd.video import SAMPLE_FPS, DecodedDemo
+
+from .places import PLACE_FEATURES, changed_places, place_features
 
 BINS = 16
 MAX_REGIONS = 8
 #: a changed region smaller than this (pixels of the 96 px shrunk frame) is noise
 MIN_REGION_PX = 6
 MAX_PAUSES = 8
-FEATURES = 3 * BINS + (MAX_REGIONS + 1) + 2
+#: a still moment this long (s) or longer may be a position held for the camera
+HELD_S = (0.5, 0.8)
+#: a region has left its START state for good once under this share of it differs from END
+SETTLED_SHARE = 0.3
+#: settle times further apart than this (s) are separate carries
+CARRY_GAP_S = 0.4
+STILL_FEATURES = len(HELD_S) + 3
+MOTION_FEATURES = 3 * BINS + (MAX_REGIONS + 1) + 2
+FEATURES = MOTION_FEATURES + STILL_FEATURES + PLACE_FEATURES
 HIDDEN = 64
 
 
-def demo_changes(found: DemoMotion) -> np.ndarray:
-    """The feature vector (``FEATURES``, float32) of one demo's motion."""
+def demo_changes(demo: DecodedDemo) -> np.ndarray:
+    """The feature vector (``FEATURES``, float32) of one decoded demo."""
+    found = demo_motion(demo)
+    places = changed_places(demo.bgr[0], demo.bgr[-1])
+    return np.concatenate([motion_features(found), still_features(found), place_features(places)])
+
+
+def motion_features(found: DemoMotion) -> np.ndarray:
+    """The ``MOTION_FEATURES`` numbers of a demo's motion: the binned curves, the START to
+    END regions (one-hot), the share changed and the PAUSE count."""
     small = found.small
     first, last = small[0], small[-1]
     curves = np.stack(
@@ -53,6 +80,54 @@ def demo_changes(found: DemoMotion) -> np.ndarray:
     regions[min(changed_regions(first, last), MAX_REGIONS)] = 1.0
     scalars = [100.0 * changed(last, first), min(len(found.pauses), MAX_PAUSES) / 4.0]
     return np.concatenate([binned(curves, BINS).ravel(), regions, scalars]).astype(np.float32)
+
+
+def still_features(found: DemoMotion) -> np.ndarray:
+    """The ``STILL_FEATURES`` numbers of a demo's still moments (between its first and last
+    stills): how many last each of ``HELD_S`` or longer, the longest (s), in how many an
+    object stands apart from the hand in a place that is neither START's nor END's, and how
+    many separate times the START to END regions settled (see the module docstring)."""
+    small = found.small
+    first, last = small[0], small[-1]
+    runs = [(a, b) for a, b in still_runs(found.motion, found.threshold, 2) if a > 0 and b < len(small)]
+    lengths = np.array([(b - a) / SAMPLE_FPS for a, b in runs])
+    held = [int(np.sum(lengths >= s)) for s in HELD_S]
+    apart = sum(len(_regions_apart(small[(a + b - 1) // 2], first, last)) >= 2 for a, b in runs)
+    return np.array(
+        [*(n / 4 for n in held), lengths.max(initial=0.0), apart / 4, min(settle_events(small), 8) / 4],
+        np.float32,
+    )
+
+
+def _regions_apart(frame: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """The areas of the separate regions of ``frame`` that differ from both the first and
+    the last frame (the hand and arm are one; an object at an intermediate place another)."""
+    mask = (np.abs(frame - first) > change_level(first)) & (np.abs(frame - last) > change_level(last))
+    _, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    return areas[areas >= MIN_REGION_PX]
+
+
+def settle_events(small: Sequence[np.ndarray]) -> int:
+    """How many separate times (``CARRY_GAP_S`` apart) the regions that differ between the
+    first and last frames took their final state for good: about one a carry."""
+    first, last = small[0], small[-1]
+    mask = (np.abs(first - last) > change_level(first)).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    frames = np.stack(small)
+    level = change_level(last)
+    settled = []
+    for k in range(1, count):
+        if stats[k, cv2.CC_STAT_AREA] < MIN_REGION_PX:
+            continue
+        region = labels == k
+        differs = np.mean(np.abs(frames[:, region] - last[region]) > level, axis=1)
+        unsettled = np.flatnonzero(differs > SETTLED_SHARE)
+        settled.append(unsettled[-1] + 1 if len(unsettled) else 0)
+    if not settled:
+        return 0
+    gaps = np.diff(np.sort(settled)) / SAMPLE_FPS
+    return 1 + int(np.sum(gaps > CARRY_GAP_S))
 
 
 def changed_share(frames: Sequence[np.ndarray], reference: np.ndarray) -> np.ndarray:
@@ -112,7 +187,8 @@ def fit_changes_head(
     # not scaled up: standardised by its ~0 spread, a demo that has it read as certain
     std = torch.where(std > 1e-6, std + 1e-3, torch.ones_like(std))
     head = ChangesHead(classes, x.mean(0).numpy(), std.numpy())
-    opt = torch.optim.AdamW(head.parameters(), lr=1e-2, weight_decay=1e-2)
+    # weight decay 0.1: a head fitted on 40 demos (10 a type) generalised better than at 0.01
+    opt = torch.optim.AdamW(head.parameters(), lr=1e-2, weight_decay=0.1)
     head.train()
     for _ in range(steps):
         opt.zero_grad()
@@ -121,10 +197,12 @@ def fit_changes_head(
     return head.eval()
 
 
-def fused_logits(network_log_p: torch.Tensor, head_logits: torch.Tensor) -> torch.Tensor:
-    """The two experts' product as logits: the network's calibrated log-probabilities plus
-    the head's."""
-    return network_log_p + F.log_softmax(head_logits, dim=-1)
+def fused_logits(
+    network_log_p: torch.Tensor, head_logits: torch.Tensor, weights: tuple[float, float] = (1.0, 1.0)
+) -> torch.Tensor:
+    """The two experts' weighted product as logits: the network's calibrated
+    log-probabilities and the head's, times ``weights`` (network, head)."""
+    return weights[0] * network_log_p + weights[1] * F.log_softmax(head_logits, dim=-1)
 
 
 def count_head_flops(classes: int) -> int:
@@ -135,7 +213,6 @@ def count_head_flops(classes: int) -> int:
 
 def video_changes(video: Path) -> np.ndarray:
     """The feature vector of a demo video, decoded as a job decodes it."""
-    from mlmd.keyframes import demo_motion
     from mlmd.video import decode
 
-    return demo_changes(demo_motion(decode(video)))
+    return demo_changes(decode(video))

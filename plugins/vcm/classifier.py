@@ -77,14 +77,15 @@ class LoadedModel:
     classes: tuple[str, ...]
     temperature: float
     normalisation: str
-    #: the demo's changes head (:mod:`.changes`) and the temperature of the fused output,
-    #: in files written since session 14; None: the TimeSformer alone
+    #: the demo's changes head (:mod:`.changes`) and the weights (network, head) of the
+    #: fused output; None: the TimeSformer alone
     changes: ChangesHead | None = None
-    fused_temperature: float = 1.0
+    pool_weights: tuple[float, float] = (1.0, 1.0)
 
 
-def load_weights(path: Path) -> LoadedModel:
-    """Read a ``vcm.pt``; ConfigError (naming the file) when it is not one."""
+def load_weights(path: Path, head: bool = True) -> LoadedModel:
+    """Read a ``vcm.pt``; ConfigError (naming the file) when it is not one. With ``head``
+    False its changes head, if any, is left unread (the network alone)."""
     import torch
 
     from .model import TimeSformer, VcmConfig
@@ -97,13 +98,11 @@ def load_weights(path: Path) -> LoadedModel:
         cfg = VcmConfig.from_dict(data["config"])
         model = TimeSformer(cfg)
         model.load_state_dict(data["state_dict"])
-        head = None
-        if data.get("changes") is not None:
-            from .changes import ChangesHead
-
-            head = ChangesHead(cfg.num_classes)
-            head.load_state_dict(data["changes"]["state_dict"])
-            head.eval()
+        changes, pool_weights = None, (1.0, 1.0)
+        if head and data.get("changes") is not None:
+            changes, pool_weights = _changes_head(path, data["changes"], cfg.num_classes)
+    except ConfigError:
+        raise
     except Exception as exc:
         raise ConfigError(
             path,
@@ -123,9 +122,29 @@ def load_weights(path: Path) -> LoadedModel:
         classes,
         float(data.get("temperature", 1.0)),
         str(data.get("normalisation", "clip")),
-        head,
-        float(data.get("fused_temperature", 1.0)),
+        changes,
+        pool_weights,
     )
+
+
+def _changes_head(path: Path, saved: dict, classes: int) -> tuple[ChangesHead, tuple[float, float]]:
+    """The changes head of a weights file and its pool weights; ConfigError when the head
+    reads other features than this mlmd computes (a file from before session 15)."""
+    from .changes import FEATURES, ChangesHead
+
+    if saved.get("features") != FEATURES:
+        raise ConfigError(
+            path,
+            "stages.classifier.settings.weights",
+            f"its changes head reads {saved.get('features', 59)} features of a demo, this mlmd "
+            f"computes {FEATURES}: fit a new head beside its network with 'mlmd train vcm DATA "
+            f"--base {path} ...' (its manifest names the data and the split)",
+        )
+    head = ChangesHead(classes)
+    head.load_state_dict(saved["state_dict"])
+    head.eval()
+    a, b = saved["pool_weights"]
+    return head, (float(a), float(b))
 
 
 def native_bfloat16(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
@@ -220,11 +239,9 @@ class VcmClassifier(Component):
     def _changes_of(self, decoded: DecodedDemo) -> np.ndarray | None:
         if self._loaded().changes is None:
             return None
-        from mlmd.keyframes import demo_motion
-
         from .changes import demo_changes
 
-        return demo_changes(demo_motion(decoded))
+        return demo_changes(decoded)
 
     def inputs(self, video: Path, frame_count: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """What the network reads of a video file: the clip, and the change features when
@@ -287,8 +304,8 @@ class VcmClassifier(Component):
 
             with torch.inference_mode():
                 head = loaded.changes(torch.from_numpy(np.asarray(changes, np.float32)).unsqueeze(0))[0]
-                fused = fused_logits(torch.log(p.clamp_min(1e-12)), head)
-                p = torch.softmax(fused / loaded.fused_temperature, dim=0)
+                fused = fused_logits(torch.log(p.clamp_min(1e-12)), head, loaded.pool_weights)
+                p = torch.softmax(fused, dim=0)
         probs = {vt: 0.0 for vt in VIDEO_TYPES}
         for name, value in zip(loaded.classes, p.double().numpy(), strict=True):
             probs[name] = float(value)

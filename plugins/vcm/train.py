@@ -35,8 +35,8 @@ import torch.nn.functional as F
 
 from mlmd.model import VIDEO_TYPES
 
-from .calibration import expected_calibration_error, fit_temperature
-from .changes import ChangesHead, count_head_flops, fit_changes_head, fused_logits, video_changes
+from .calibration import expected_calibration_error, fit_pool_weights, fit_temperature
+from .changes import FEATURES, ChangesHead, count_head_flops, fit_changes_head, fused_logits, video_changes
 from .classifier import NUMERIC_PRECISIONS
 from .dataset import (
     CACHE_FACTOR,
@@ -60,12 +60,12 @@ WEIGHTS_FORMAT = 1
 #: demos whose true type got under 5 % (54 against 27 at T = 1) and raised the NLL from
 #: 0.84 to 1.22.
 MIN_CALIBRATION_VIDEOS = 25
-#: The fused output's temperature where there are too few videos to fit one: the two
-#: experts' log-probabilities averaged (a logarithmic pool whose weights sum to one) rather
-#: than summed, since two experts sure of the same wrong type are certain of it summed.
-#: With the 10-a-type head, MLM(S) in the simulated cell held 27 of 600 jobs for the
-#: operator summed, 22 pooled (595 of 600 succeed without the head): it is not shipped.
-UNCALIBRATED_FUSED_TEMPERATURE = 2.0
+#: The fused output's weights (network, head) where there are too few videos to fit them:
+#: the two experts' log-probabilities averaged (a logarithmic pool whose weights sum to
+#: one) rather than summed, since two experts sure of the same wrong type are certain of
+#: it summed. With session 14's 10-a-type head, MLM(S) in the simulated cell held 27 of
+#: 600 jobs for the operator summed, 22 averaged.
+UNCALIBRATED_POOL_WEIGHTS = (0.5, 0.5)
 
 
 @dataclass(frozen=True)
@@ -435,7 +435,7 @@ def _export_classifier(
 ) -> dict:
     """Validate what the file will classify with (the network, fused with the changes head
     when there is one, that sum calibrated again), write ``vcm.pt``, metrics and confusion."""
-    fused_temperature = UNCALIBRATED_FUSED_TEMPERATURE
+    pool_weights = UNCALIBRATED_POOL_WEIGHTS
     if logits is not None:
         labels = np.array([it.label for it in val_items])
         lighting = [it.lighting for it in val_items]
@@ -443,11 +443,11 @@ def _export_classifier(
         if head is not None:
             metrics["validation_timesformer"] = evaluation(logits, labels, temperature, lighting)
             with torch.inference_mode():
-                head_logits = head(torch.from_numpy(changes_features(val_items, bar)))
-            final = fused_logits(F.log_softmax(logits / temperature, dim=1), head_logits)
+                head_log_p = F.log_softmax(head(torch.from_numpy(changes_features(val_items, bar))), dim=1)
+            network_log_p = F.log_softmax(logits / temperature, dim=1)
             if len(val_items) >= MIN_CALIBRATION_VIDEOS:
-                fused_temperature = fit_temperature(final, torch.from_numpy(labels))
-            final_t = fused_temperature
+                pool_weights = fit_pool_weights(network_log_p, head_log_p, torch.from_numpy(labels))
+            final, final_t = fused_logits(network_log_p, head_log_p, pool_weights), 1.0
         metrics["validation"] = evaluation(final, labels, final_t, lighting)
         write_confusion_png(
             out / "confusion.png",
@@ -458,9 +458,10 @@ def _export_classifier(
         metrics["changes_head"] = {
             "parameters": count_parameters(head),
             "flops": count_head_flops(len(VIDEO_TYPES)),
-            "fused_temperature": fused_temperature,
+            "features": FEATURES,
+            "pool_weights": list(pool_weights),
         }
-    export(model, settings, temperature, out / "vcm.pt", metrics, head, fused_temperature)
+    export(model, settings, temperature, out / "vcm.pt", metrics, head, pool_weights)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
 
@@ -477,7 +478,8 @@ def add_changes_head(
     progress: bool = True,
 ) -> dict:
     """A trained classifier file (``base``, e.g. a shipped ``vcm.pt``) with a changes head
-    fitted beside its network, which is kept as it is: ``out/vcm.pt`` and its metrics.
+    fitted beside its network, which is kept as it is: ``out/vcm.pt`` and its metrics. A
+    head the base has already is replaced.
 
     ``train_items`` should be what the base network was trained on and ``val_items`` what
     it was not (its run's split: the same data, seed and fraction), since the fused output
@@ -489,9 +491,8 @@ def add_changes_head(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(threads)
     bar = Bar(progress)
-    loaded = load_weights(Path(base))
-    if loaded.changes is not None:
-        raise ValueError(f"{base}: already has a changes head")
+    # the network alone: a head the base may have (an older one) is replaced
+    loaded = load_weights(Path(base), head=False)
     settings = TrainSettings(
         model=loaded.config, normalisation=loaded.normalisation, seed=seed, threads=threads
     )
@@ -595,13 +596,15 @@ def export(
     path: Path,
     metrics: dict,
     head: ChangesHead | None = None,
-    fused_temperature: float = 1.0,
+    pool_weights: tuple[float, float] = (1.0, 1.0),
 ) -> None:
     """The classifier file: everything needed to classify, nothing to resume training."""
+    changes = None
+    if head is not None:
+        changes = {"state_dict": head.state_dict(), "features": FEATURES, "pool_weights": list(pool_weights)}
     torch.save(
         {
-            "changes": None if head is None else {"state_dict": head.state_dict()},
-            "fused_temperature": float(fused_temperature),
+            "changes": changes,
             "format": WEIGHTS_FORMAT,
             "classes": list(VIDEO_TYPES),
             "config": settings.model.to_dict(),
