@@ -12,7 +12,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 from mlmd_plugins.vcm import training_items
-from mlmd_plugins.vcm.calibration import expected_calibration_error, fit_temperature
+from mlmd_plugins.vcm.calibration import expected_calibration_error, fit_pool_weights, fit_temperature
 from mlmd_plugins.vcm.dataset import (
     Augment,
     augment_frames,
@@ -226,6 +226,26 @@ def test_temperature_scaling_tempers_overconfident_logits():
     before = expected_calibration_error(F.softmax(logits, 1), labels)
     after = expected_calibration_error(F.softmax(logits / t, 1), labels)
     assert after < 0.5 * before
+
+
+def test_the_expert_right_where_the_other_is_wrong_gets_the_larger_pool_weight():
+    gen = torch.Generator().manual_seed(1)
+    labels = torch.randint(0, 5, (200,), generator=gen)
+    wrong = (labels + 1) % 5
+    often_wrong = torch.where(torch.rand(200, generator=gen) < 0.3, wrong, labels)
+    network = F.log_softmax(F.one_hot(often_wrong, 5).double() * 3.0, 1)
+    head = F.log_softmax(F.one_hot(labels, 5).double() * 1.0 + 0.3 * torch.randn(200, 5, generator=gen), 1)
+    a, b = fit_pool_weights(network, head, labels)
+    assert b > a
+    fused = (a * network + b * head).argmax(1)
+    assert (fused == labels).float().mean() > (network.argmax(1) == labels).float().mean()
+
+
+def test_validation_all_right_does_not_sharpen_the_pool_beyond_its_experts():
+    labels = torch.arange(5).repeat(8)
+    sure = F.log_softmax(F.one_hot(labels, 5).double() * 4.0, 1)
+    a, b = fit_pool_weights(sure, sure, labels)
+    assert a + b <= 2.0 + 1e-9  # the temperature stays at 1 or above
 
 
 def test_every_model_option_of_the_command_reaches_the_settings():

@@ -68,7 +68,10 @@ def fit_pool_weights(
     In two steps, so that validation videos all classified right cannot drive the weights
     up to certainty: the ratio b / a minimising the NLL with the weights summing to two (a
     grid over ``POOL_RATIO_BOUNDS``: it decides which expert leads where they disagree),
-    then a temperature for that sum, bounded as :func:`fit_temperature`'s."""
+    then a temperature for that sum, at least 1: two calibrated experts are not sharpened
+    further. (Sharpened to the bound, T = 0.5, on 40 validation videos all right, the
+    product gave a task-6 demo that both experts misread 0.001 %, too little for its
+    template's reading to settle it in the cell.)"""
     if len(labels) == 0:
         return 1.0, 1.0
     first, second = first_log_p.detach().double(), second_log_p.detach().double()
@@ -79,5 +82,5 @@ def fit_pool_weights(
 
     ratios = [float(r) for r in torch.exp(torch.linspace(lo, hi, steps, dtype=torch.float64))]
     ratio = min(ratios, key=lambda r: float(F.cross_entropy(pooled(r), labels)))
-    t = fit_temperature(pooled(ratio), labels)
+    t = fit_temperature(pooled(ratio), labels, bounds=(1.0, T_BOUNDS[1]))
     return 2.0 / ((1.0 + ratio) * t), 2.0 * ratio / ((1.0 + ratio) * t)
