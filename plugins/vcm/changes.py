@@ -7,7 +7,8 @@ two regions of the table changed per object) from a follow-motion demo (one obje
 regions), or a same-shape demo (2-3 objects into one container) from a simple one (one
 object). The TimeSformer trained on 40 demos a type confuses exactly those pairs. The
 key-frame finder's shrunk samples (:func:`mlmd.keyframes.demo_motion`, 10 a second,
-shared with DETECT) answer it directly, for about 3 ms a demo:
+shared with DETECT) answer it directly; with START and END read again at a higher
+resolution, for about 7 ms a demo:
 
 - the motion of every sample over the noise floor, the share of the table changed since
   START and still to change before END, each averaged over ``BINS`` uniform segments of the
@@ -25,7 +26,8 @@ shared with DETECT) answer it directly, for about 3 ms a demo:
 The head is a one-hidden-layer MLP on those numbers, standardised by the training set's
 statistics. Its log-probabilities and the TimeSformer's calibrated ones are added, each
 with its own weight fitted on the validation videos (a weighted product of the two
-experts; the head, reading the whole demo, earns about twice the network's weight).
+experts, :func:`.calibration.fit_pool_weights`; the 40-a-type file weighs the head 1.4
+times the network), or averaged where there are too few of them.
 """
 
 from __future__ import annotations
