@@ -75,8 +75,13 @@ def changed(a: np.ndarray, b: np.ndarray) -> float:
 def change_level(frame: np.ndarray) -> float:
     """The grey difference that counts as a change in a shrunk frame: a share of its own
     contrast, and never below ``MIN_CHANGE_LEVEL``."""
+    return max(MIN_CHANGE_LEVEL, contrast_share(frame))
+
+
+def contrast_share(frame: np.ndarray) -> float:
+    """``CHANGE_CONTRAST`` of a grey frame's range (its 1st to 99th percentile)."""
     low, high = np.percentile(frame, (1, 99))
-    return max(MIN_CHANGE_LEVEL, CHANGE_CONTRAST * float(high - low))
+    return CHANGE_CONTRAST * float(high - low)
 
 
 def still_runs(motion: np.ndarray, threshold: float, min_len: int) -> list[tuple[int, int]]:

@@ -15,10 +15,12 @@ container 25-35) and each region that differs between them is read:
   START and is not in END (an object left), or the other way round (an object arrived);
   both or neither: ``changed`` (an object replaced by another, or a shadow);
 - **container score**: how far the colour around the region is, in START, from the
-  table's own colour there, in units of the frame's change level. The table's colour at a
-  point is the median over a window wider than a container, so a slow light gradient or
-  a textured table reads as table and a container's floor does not. Around an object on
-  the table the score is near 0; around one in a container above 1.
+  table's own colour there, in units of a share of the frame's contrast (the change
+  level without its floor, which in dim light would shrink the scores: parts put into a
+  container scored 0.7-1.0 there). The table's colour at a point is the median over a
+  window wider than a container, so a slow light gradient or a textured table reads as
+  table and a container's floor does not. Around an object on the table the score is near
+  0; around one in a container above 1.
 
 From those, ``PLACE_FEATURES`` numbers: how many regions of each kind are on the table
 and in a container, and the highest container scores of the regions left and arrived.
@@ -31,7 +33,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from mlmd.keyframes import change_level, shrink
+from mlmd.keyframes import change_level, contrast_share, shrink
 
 ANALYSIS_PX = 192
 #: a changed region smaller than this (pixels at ANALYSIS_PX) is noise
@@ -77,6 +79,7 @@ def changed_places(start_bgr: np.ndarray, end_bgr: np.ndarray) -> list[ChangedPl
     start, end = analysis_frame(start_bgr), analysis_frame(end_bgr)
     start_grey, end_grey = _grey(start), _grey(end)
     level = change_level(start_grey)
+    unit = max(1.0, contrast_share(start_grey))  # of the container score
     mask = (np.abs(start_grey - end_grey) > level).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     table = _table_colour(start)
@@ -98,7 +101,7 @@ def changed_places(start_bgr: np.ndarray, end_bgr: np.ndarray) -> list[ChangedPl
         there_after = _distinct(end[box], region, ring, level)
         kind = "changed" if there_before == there_after else "left" if there_before else "arrived"
         off_table = np.abs(np.median(start[box][ring], axis=0) - np.median(table[box][ring], axis=0)).max()
-        places.append(ChangedPlace(kind, min(MAX_SCORE, float(off_table) / level), area))
+        places.append(ChangedPlace(kind, min(MAX_SCORE, float(off_table) / unit), area))
     return places
 
 
