@@ -44,7 +44,7 @@ RING_PX = 13
 #: so that its median is table; found at a quarter of the size, where it costs 0.1 ms, not 2
 TABLE_WINDOW_PX = 84
 TABLE_SCALE = 4
-#: a region whose ring differs from the table by more than this many change levels is in a container
+#: a region whose ring differs from the table by more than this (the container score) is in a container
 IN_CONTAINER = 1.0
 #: container scores are clipped here (one far-off colour would otherwise dominate the head)
 MAX_SCORE = 4.0
