@@ -227,8 +227,8 @@ def run_train(args: argparse.Namespace) -> int:
     except (StageError, ValueError, ConfigError) as exc:
         print(f"mlmd train vcm: {exc}", file=sys.stderr)
         return 2
-    acc = metrics.get("validation", {}).get("accuracy", float("nan"))
     if heads:
+        acc = metrics.get("validation", {}).get("accuracy", float("nan"))
         print(
             f"pretrained on {len(tr)} activity videos, validated on {len(val)}: mean attribute "
             f"accuracy {acc:.3f}; backbone {args.out / 'backbone.pt'}"

@@ -91,37 +91,39 @@ def still_features(found: DemoMotion) -> np.ndarray:
     many separate times the START to END regions settled (see the module docstring)."""
     small = found.small
     first, last = small[0], small[-1]
+    level_first, level_last = change_level(first), change_level(last)
     runs = [(a, b) for a, b in still_runs(found.motion, found.threshold, 2) if a > 0 and b < len(small)]
     lengths = np.array([(b - a) / SAMPLE_FPS for a, b in runs])
     held = [int(np.sum(lengths >= s)) for s in HELD_S]
-    apart = sum(len(_regions_apart(small[(a + b - 1) // 2], first, last)) >= 2 for a, b in runs)
+    # regions of a still frame that differ from both START and END: the hand and arm are
+    # one, an object at an intermediate place another
+    middles = [small[(a + b - 1) // 2] for a, b in runs]
+    apart = sum(
+        len(_regions((np.abs(f - first) > level_first) & (np.abs(f - last) > level_last))[1]) >= 2
+        for f in middles
+    )
     return np.array(
         [*(n / 4 for n in held), lengths.max(initial=0.0), apart / 4, min(settle_events(small), 8) / 4],
         np.float32,
     )
 
 
-def _regions_apart(frame: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
-    """The areas of the separate regions of ``frame`` that differ from both the first and
-    the last frame (the hand and arm are one; an object at an intermediate place another)."""
-    mask = (np.abs(frame - first) > change_level(first)) & (np.abs(frame - last) > change_level(last))
-    _, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    return areas[areas >= MIN_REGION_PX]
+def _regions(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 8-connected regions of a boolean mask: their label image and the labels of
+    those of at least ``MIN_REGION_PX`` (smaller ones are noise)."""
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    return labels, 1 + np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= MIN_REGION_PX)
 
 
 def settle_events(small: Sequence[np.ndarray]) -> int:
     """How many separate times (``CARRY_GAP_S`` apart) the regions that differ between the
     first and last frames took their final state for good: about one a carry."""
     first, last = small[0], small[-1]
-    mask = (np.abs(first - last) > change_level(first)).astype(np.uint8)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    labels, kept = _regions(np.abs(first - last) > change_level(first))
     frames = np.stack(small)
     level = change_level(last)
     settled = []
-    for k in range(1, count):
-        if stats[k, cv2.CC_STAT_AREA] < MIN_REGION_PX:
-            continue
+    for k in kept:
         region = labels == k
         differs = np.mean(np.abs(frames[:, region] - last[region]) > level, axis=1)
         unsettled = np.flatnonzero(differs > SETTLED_SHARE)
@@ -157,9 +159,7 @@ def changed_regions(a: np.ndarray, b: np.ndarray) -> int:
     """How many separate regions differ between two shrunk frames (by the key-frame
     finder's contrast-relative measure): an object moved leaves two, where it was and where
     it is."""
-    mask = (np.abs(a - b) > change_level(a)).astype(np.uint8)
-    _, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    return int(np.sum(stats[1:, cv2.CC_STAT_AREA] >= MIN_REGION_PX))
+    return len(_regions(np.abs(a - b) > change_level(a))[1])
 
 
 class ChangesHead(nn.Module):
