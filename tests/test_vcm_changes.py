@@ -27,7 +27,9 @@ from mlmd_plugins.vcm.train import (
     MIN_CALIBRATION_VIDEOS,
     UNCALIBRATED_POOL_WEIGHTS,
     TrainSettings,
+    Bar,
     add_changes_head,
+    fit_head,
     train,
 )
 from mlmd_plugins.vcm.video import probe
@@ -171,11 +173,28 @@ def test_a_head_is_added_to_an_earlier_file_whose_network_stays_as_it_was(toy, t
     assert metrics["base"]["manifest"]["command"] == "mlmd train vcm toy"
     manifest = ship(tmp_path / "added", tmp_path / "weights", name="vcm_c.pt")
     assert manifest["base"]["sha256"] == shipped["sha256"] and manifest["command"] == "added"
-    assert json.loads((tmp_path / "weights" / "vcm_c.manifest.json").read_text())["changes_head"]
+    head_record = json.loads((tmp_path / "weights" / "vcm_c.manifest.json").read_text())["changes_head"]
+    assert head_record["fitted_on"] == "training and validation videos" and head_record["label_smoothing"] == 0.0
     # a file with a head is a base too: its head is replaced, its network kept
     add_changes_head(tmp_path / "added" / "vcm.pt", tr, val, tmp_path / "again", progress=False)
     again = torch.load(tmp_path / "again" / "vcm.pt", weights_only=True)
     assert all(torch.equal(before["state_dict"][k], v) for k, v in again["state_dict"].items())
+
+
+def test_with_too_few_validation_videos_to_fit_the_pool_the_head_learns_from_them_too(toy):
+    tr, val = training_items(toy, None, 0.2, 0)
+    items = [*tr, *val]
+    # a video type only the validation videos show: a head fitted on them can read it
+    shown_only = VIDEO_TYPES.index("follow_motion")
+    train_items = [it for it in items if it.label != shown_only]
+    val_items = [it for it in items if it.label == shown_only]
+    assert len(val_items) < MIN_CALIBRATION_VIDEOS
+    head = fit_head(train_items, val_items, seed=0, bar=Bar(False))
+    with torch.inference_mode():
+        probs = torch.softmax(head(torch.from_numpy(np.stack([video_changes(it.path) for it in val_items]))), 1)
+    assert (probs.argmax(1) == shown_only).all()
+    # and unsmoothed: as sure as its fit, not capped at smoothing's 0.92
+    assert float(probs[:, shown_only].mean()) > 0.95
 
 
 def test_a_head_that_reads_other_features_is_refused_with_the_way_to_refit_it(toy, tmp_path):

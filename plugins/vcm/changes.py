@@ -178,9 +178,17 @@ class ChangesHead(nn.Module):
 
 
 def fit_changes_head(
-    features: np.ndarray, labels: Sequence[int], classes: int, seed: int, steps: int = 600
+    features: np.ndarray,
+    labels: Sequence[int],
+    classes: int,
+    seed: int,
+    steps: int = 600,
+    label_smoothing: float = 0.1,
 ) -> ChangesHead:
-    """Train a head on (N, FEATURES) features, full batch (a few seconds for 200 demos)."""
+    """Train a head on (N, FEATURES) features, full batch (a few seconds for 200 demos).
+
+    ``label_smoothing`` caps how sure the head can be; see :func:`.train.fit_head` for
+    when it is 0."""
     x = torch.as_tensor(np.asarray(features, np.float32))
     y = torch.as_tensor(np.asarray(labels, np.int64))
     torch.manual_seed(seed)
@@ -194,7 +202,7 @@ def fit_changes_head(
     head.train()
     for _ in range(steps):
         opt.zero_grad()
-        F.cross_entropy(head(x), y, label_smoothing=0.1).backward()
+        F.cross_entropy(head(x), y, label_smoothing=label_smoothing).backward()
         opt.step()
     return head.eval()
 

@@ -68,6 +68,11 @@ MIN_CALIBRATION_VIDEOS = 25
 UNCALIBRATED_POOL_WEIGHTS = (0.5, 0.5)
 
 
+def pool_is_fitted(val_items: Sequence[VideoItem]) -> bool:
+    """Whether the validation videos are enough to fit the pool's weights on."""
+    return len(val_items) >= MIN_CALIBRATION_VIDEOS
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """Everything that decides a training run besides the data."""
@@ -403,14 +408,27 @@ def train(
     metrics["temperature"] = temperature
     head = None
     if settings.changes:
-        head = fit_head(train_items, settings.seed, bar)
+        head = fit_head(train_items, val_items, settings.seed, bar)
     return _export_classifier(model, settings, temperature, head, val_items, logits, out, metrics, bar)
 
 
-def fit_head(train_items: Sequence[VideoItem], seed: int, bar: Bar) -> ChangesHead:
-    """The demo's changes head, fitted on the training videos."""
-    features = changes_features(train_items, bar)
-    return fit_changes_head(features, [it.label for it in train_items], len(VIDEO_TYPES), seed)
+def fit_head(
+    train_items: Sequence[VideoItem], val_items: Sequence[VideoItem], seed: int, bar: Bar
+) -> ChangesHead:
+    """The demo's changes head.
+
+    With enough validation videos to fit the pool (:data:`MIN_CALIBRATION_VIDEOS`) it is
+    fitted on the training videos alone, with label smoothing, and the pool weighs it.
+    With fewer, nothing is fitted on the validation videos but the network's early stop,
+    so the head learns from them too, without label smoothing: the experts are averaged,
+    and a smoothed head's capped certainty handed the decision to the network, the weaker
+    expert at 10 a type (session 16: 75% against the head's 91% on 300 test demos; fused
+    92% smoothed, 96% not)."""
+    items = list(train_items) if pool_is_fitted(val_items) else [*train_items, *val_items]
+    features = changes_features(items, bar)
+    labels = [it.label for it in items]
+    smoothing = 0.1 if pool_is_fitted(val_items) else 0.0
+    return fit_changes_head(features, labels, len(VIDEO_TYPES), seed, label_smoothing=smoothing)
 
 
 def changes_features(items: Sequence[VideoItem], bar: Bar) -> np.ndarray:
@@ -445,7 +463,7 @@ def _export_classifier(
             with torch.inference_mode():
                 head_log_p = F.log_softmax(head(torch.from_numpy(changes_features(val_items, bar))), dim=1)
             network_log_p = F.log_softmax(logits / temperature, dim=1)
-            if len(val_items) >= MIN_CALIBRATION_VIDEOS:
+            if pool_is_fitted(val_items):
                 pool_weights = fit_pool_weights(network_log_p, head_log_p, torch.from_numpy(labels))
             final, final_t = fused_logits(network_log_p, head_log_p, pool_weights), 1.0
         metrics["validation"] = evaluation(final, labels, final_t, lighting)
@@ -460,7 +478,14 @@ def _export_classifier(
             "flops": count_head_flops(len(VIDEO_TYPES)),
             "features": FEATURES,
             "pool_weights": list(pool_weights),
+            "fitted_on": "training videos" if pool_is_fitted(val_items) else "training and validation videos",
+            "label_smoothing": 0.1 if pool_is_fitted(val_items) else 0.0,
         }
+        if not pool_is_fitted(val_items) and val_items:
+            metrics["validation_note"] = (
+                "the changes head was fitted on the validation videos too (too few to fit the pool"
+                " on), so the fused validation figures are not held out; validation_timesformer is"
+            )
     export(model, settings, temperature, out / "vcm.pt", metrics, head, pool_weights)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
@@ -514,7 +539,7 @@ def add_changes_head(
         metrics[key] = base_manifest.get(key)
     if "pretraining" in base_manifest:
         metrics["init"] = base_manifest["pretraining"]
-    head = fit_head(train_items, seed, bar)
+    head = fit_head(train_items, val_items, seed, bar)
     return _export_classifier(
         loaded.model, settings, loaded.temperature, head, val_items, logits, out, metrics, bar
     )
