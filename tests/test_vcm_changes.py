@@ -26,8 +26,8 @@ from mlmd_plugins.vcm.ship import ship
 from mlmd_plugins.vcm.train import (
     MIN_CALIBRATION_VIDEOS,
     UNCALIBRATED_POOL_WEIGHTS,
-    TrainSettings,
     Bar,
+    TrainSettings,
     add_changes_head,
     fit_head,
     train,
@@ -174,7 +174,8 @@ def test_a_head_is_added_to_an_earlier_file_whose_network_stays_as_it_was(toy, t
     manifest = ship(tmp_path / "added", tmp_path / "weights", name="vcm_c.pt")
     assert manifest["base"]["sha256"] == shipped["sha256"] and manifest["command"] == "added"
     head_record = json.loads((tmp_path / "weights" / "vcm_c.manifest.json").read_text())["changes_head"]
-    assert head_record["fitted_on"] == "training and validation videos" and head_record["label_smoothing"] == 0.0
+    assert head_record["fitted_on"] == "training and validation videos"
+    assert head_record["label_smoothing"] == 0.0
     # a file with a head is a base too: its head is replaced, its network kept
     add_changes_head(tmp_path / "added" / "vcm.pt", tr, val, tmp_path / "again", progress=False)
     again = torch.load(tmp_path / "again" / "vcm.pt", weights_only=True)
@@ -191,7 +192,8 @@ def test_with_too_few_validation_videos_to_fit_the_pool_the_head_learns_from_the
     assert len(val_items) < MIN_CALIBRATION_VIDEOS
     head = fit_head(train_items, val_items, seed=0, bar=Bar(False))
     with torch.inference_mode():
-        probs = torch.softmax(head(torch.from_numpy(np.stack([video_changes(it.path) for it in val_items]))), 1)
+        features = np.stack([video_changes(it.path) for it in val_items])
+        probs = torch.softmax(head(torch.from_numpy(features)), 1)
     assert (probs.argmax(1) == shown_only).all()
     # and unsmoothed: as sure as its fit, not capped at smoothing's 0.92
     assert float(probs[:, shown_only].mean()) > 0.95
