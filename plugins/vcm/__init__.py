@@ -241,8 +241,10 @@ def _said(metrics: dict, tr, val, out: Path) -> int:
     acc = metrics.get("validation", {}).get("accuracy", float("nan"))
     alone = metrics.get("validation_timesformer", {}).get("accuracy")
     network = "" if alone is None else f" (the network alone {alone:.3f})"
+    # a head fitted on the validation videos too makes the fused figure not held out
+    seen = " (the changes head fitted on them too)" if "validation_note" in metrics else ""
     print(
-        f"trained on {len(tr)} videos, validated on {len(val)}: accuracy {acc:.3f}{network}, "
+        f"trained on {len(tr)} videos, validated on {len(val)}{seen}: accuracy {acc:.3f}{network}, "
         f"temperature {metrics['temperature']:.2f}; weights {out / 'vcm.pt'}"
     )
     return 0
