@@ -197,6 +197,11 @@ def test_with_too_few_validation_videos_to_fit_the_pool_the_head_learns_from_the
     assert (probs.argmax(1) == shown_only).all()
     # and unsmoothed: as sure as its fit, not capped at smoothing's 0.92
     assert float(probs[:, shown_only].mean()) > 0.95
+    # with enough of them to fit the pool on, they are the pool's alone: the head never saw the type
+    enough = val_items * (MIN_CALIBRATION_VIDEOS // len(val_items) + 1)
+    head = fit_head(train_items, enough, seed=0, bar=Bar(False))
+    with torch.inference_mode():
+        assert (head(torch.from_numpy(features)).argmax(1) != shown_only).all()
 
 
 def test_a_head_that_reads_other_features_is_refused_with_the_way_to_refit_it(toy, tmp_path):

@@ -61,6 +61,8 @@ STILL_FEATURES = len(HELD_S) + 3
 MOTION_FEATURES = 3 * BINS + (MAX_REGIONS + 1) + 2
 FEATURES = MOTION_FEATURES + STILL_FEATURES + PLACE_FEATURES
 HIDDEN = 64
+#: the head's label smoothing where a fitted pool weighs it (see :func:`.train.fit_head`)
+LABEL_SMOOTHING = 0.1
 
 
 def demo_changes(demo: DecodedDemo) -> np.ndarray:
@@ -183,7 +185,7 @@ def fit_changes_head(
     classes: int,
     seed: int,
     steps: int = 600,
-    label_smoothing: float = 0.1,
+    label_smoothing: float = LABEL_SMOOTHING,
 ) -> ChangesHead:
     """Train a head on (N, FEATURES) features, full batch (a few seconds for 200 demos).
 

@@ -36,7 +36,15 @@ import torch.nn.functional as F
 from mlmd.model import VIDEO_TYPES
 
 from .calibration import expected_calibration_error, fit_pool_weights, fit_temperature
-from .changes import FEATURES, ChangesHead, count_head_flops, fit_changes_head, fused_logits, video_changes
+from .changes import (
+    FEATURES,
+    LABEL_SMOOTHING,
+    ChangesHead,
+    count_head_flops,
+    fit_changes_head,
+    fused_logits,
+    video_changes,
+)
 from .classifier import NUMERIC_PRECISIONS
 from .dataset import (
     CACHE_FACTOR,
@@ -71,6 +79,11 @@ UNCALIBRATED_POOL_WEIGHTS = (0.5, 0.5)
 def pool_is_fitted(val_items: Sequence[VideoItem]) -> bool:
     """Whether the validation videos are enough to fit the pool's weights on."""
     return len(val_items) >= MIN_CALIBRATION_VIDEOS
+
+
+def head_smoothing(val_items: Sequence[VideoItem]) -> float:
+    """The changes head's label smoothing (see :func:`fit_head`)."""
+    return LABEL_SMOOTHING if pool_is_fitted(val_items) else 0.0
 
 
 @dataclass(frozen=True)
@@ -427,8 +440,9 @@ def fit_head(
     items = list(train_items) if pool_is_fitted(val_items) else [*train_items, *val_items]
     features = changes_features(items, bar)
     labels = [it.label for it in items]
-    smoothing = 0.1 if pool_is_fitted(val_items) else 0.0
-    return fit_changes_head(features, labels, len(VIDEO_TYPES), seed, label_smoothing=smoothing)
+    return fit_changes_head(
+        features, labels, len(VIDEO_TYPES), seed, label_smoothing=head_smoothing(val_items)
+    )
 
 
 def changes_features(items: Sequence[VideoItem], bar: Bar) -> np.ndarray:
@@ -479,7 +493,7 @@ def _export_classifier(
             "features": FEATURES,
             "pool_weights": list(pool_weights),
             "fitted_on": "training videos" if pool_is_fitted(val_items) else "training and validation videos",
-            "label_smoothing": 0.1 if pool_is_fitted(val_items) else 0.0,
+            "label_smoothing": head_smoothing(val_items),
         }
         if not pool_is_fitted(val_items) and val_items:
             metrics["validation_note"] = (
