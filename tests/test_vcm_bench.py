@@ -73,3 +73,19 @@ def test_threshold_sweep_counts_held_and_wrong_unheld_demos():
     assert rows[0.6] == (2, 2)
     assert rows[0.7] == (3, 1)
     assert rows[0.9] == (4, 0)
+
+
+def test_the_latency_demo_is_the_test_video_nearest_5_s_whatever_its_type(tmp_path):
+    from mlmd_plugins.vcm.bench import _nearest_5s
+    from mlmd_plugins.vcm.dataset import scan
+    from mlmd_plugins.vcm.toy import write_toy_video
+
+    # 64 videos of the first type (in scanning order) at 10 s, then one of another at 5 s
+    (tmp_path / "follow_motion").mkdir()
+    for i in range(64):
+        write_toy_video(tmp_path / "follow_motion" / f"v{i:02d}.mp4", 2, i, frames=40, size=32, fps=4.0)
+    (tmp_path / "simple_manipulation").mkdir()
+    write_toy_video(tmp_path / "simple_manipulation" / "short.mp4", 0, 99, frames=20, size=32, fps=4.0)
+    items = scan(tmp_path)
+    assert items[-1].path.name == "short.mp4"
+    assert _nearest_5s(items).name == "short.mp4"

@@ -170,10 +170,13 @@ def latency(classifier, video: Path, runs: int) -> dict:
 
 
 def _nearest_5s(items) -> Path:
+    """The test video whose length is nearest 5 s (the issue's latency demo). Every video
+    is probed (about 2 ms each): the items come sorted by video type, and the first few
+    dozen may all be of one type and length."""
     from .video import probe
 
     best, gap = None, None
-    for it in items[:60]:
+    for it in items:
         count, fps = probe(it.path)
         if fps > 0 and (gap is None or abs(count / fps - 5.0) < gap):
             best, gap = it.path, abs(count / fps - 5.0)
