@@ -139,7 +139,12 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
             total = sum(job_result["stage_s"].get(s, 0.0) for s in stages)
             assert whole["before_execution_ms"] == pytest.approx(1000.0 * total, abs=0.1)
     assert data["meta"]["machine"]["cores"] >= 1
+    # what the hypervisor took while each method ran (None off Linux), beside its times
+    stolen = data["meta"]["cpu_steal"]
+    assert set(stolen) == {"vima", "mlm_n"}
+    assert all(v is None or 0.0 <= v <= 1.0 for v in stolen.values())
     text = (out / "bench_tasks.md").read_text()
+    assert "| CPU stolen by the hypervisor |" in text
     assert "| 1 simple manipulation |" in text and "(68%)" in text and "(96%)" in text
     assert "## Every job of a method" in text
     assert "## Held for the operator" in text

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from mlmd.host import cpu_ticks, machine_facts, steal_since
 from mlmd.model import TASKS
 
 LIGHTINGS = ("bright", "dim")
@@ -479,8 +480,10 @@ def run(args: argparse.Namespace) -> int:
     runs = out / "runs" / time.strftime("%Y%m%d-%H%M%S")
     paired: dict[str, list[JobResult]] = {}
     pair_label = list(args.paired)
+    stolen: dict[str, float | None] = {}
     for method in methods:
         other = None
+        ticks = cpu_ticks()
         try:
             cell, data = method_cell(base, method, args, out)
             setup = build_setup(method, cell, data, runs / method)
@@ -516,11 +519,13 @@ def run(args: argparse.Namespace) -> int:
                     getattr(component, "deactivate", lambda: None)()
             if other is not None:
                 other.close()
-    from mlmd.host import machine_facts
+        # the hypervisor's share of the CPU while this method ran: it moves every time
+        stolen[method] = steal_since(ticks)
 
     summary = summarise(results, tasks, lightings)
     meta = {
         "machine": machine_facts(),
+        "cpu_steal": stolen,
         "jobs_per_task_and_lighting": args.jobs,
         "first_seed": args.seed,
         "cell": str(base),

@@ -101,12 +101,16 @@ def write_markdown(
                 lines.append(f"| {METHOD_NAMES[m]} | {lt} | {task} | " + " | ".join(times) + f" | {total} |")
     if whole:
         lines += ["", "## Every job of a method: success and the whole job before execution", ""]
-        lines += ["| method | jobs | success | before execution, median (ms) | 90th percentile (ms) |"]
-        lines += ["|---|---|---|---|---|"]
+        lines += [
+            "| method | jobs | success | before execution, median (ms) | 90th percentile (ms) "
+            "| CPU stolen by the hypervisor |"
+        ]
+        lines += ["|---|---|---|---|---|---|"]
+        stolen = meta.get("cpu_steal") or {}
         for m, w in whole.items():
             lines.append(
                 f"| {METHOD_NAMES[m]} | {w['jobs']} | {_pct(w['success_rate'])} | "
-                f"{w['before_execution_ms']} | {w['before_execution_p90_ms']} |"
+                f"{w['before_execution_ms']} | {w['before_execution_p90_ms']} | {_pct(stolen.get(m))} |"
             )
     lines += _readings_table(summary, methods, lightings, tasks)
     lines += _pairs_table(pairs or {})
