@@ -23,6 +23,7 @@ from mlmd.model import (
     KeyFrameKind,
     ObservedDemo,
     SceneCapture,
+    video_type_of_task,
 )
 from tests.test_predict_tasks import CELL
 
@@ -126,6 +127,13 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
         assert cell["held_rate"] == (1.0 if data["jobs"][method][0]["state"] == "CONFIRM_TASK" else 0.0)
         (job_result,) = data["jobs"][method]
         assert job_result["stage_s"]["AWAIT_DEMO"] >= 0.0  # stage times come from the journal
+        # the classifier's own label, from CLASSIFY's record, and whether its video type is right
+        if job_result["classified_task"] is None:
+            assert cell["classifier_right_rate"] is None
+        else:
+            assert 0.0 <= job_result["classified_confidence"] <= 1.0
+            right = video_type_of_task(job_result["classified_task"]) == video_type_of_task(1)
+            assert cell["classifier_right_rate"] == float(right)
         if not job_result["success"]:
             assert cell["failures"], "a failed job must say why"
         # only a failed job's state is kept to be read again (each is about 10 MB)
@@ -145,6 +153,7 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
     assert all(v is None or 0.0 <= v <= 1.0 for v in stolen.values())
     text = (out / "bench_tasks.md").read_text()
     assert "| CPU stolen by the hypervisor |" in text
+    assert "## The classifier's own label of the demo's video type" in text
     assert "| 1 simple manipulation |" in text and "(68%)" in text and "(96%)" in text
     assert "## Every job of a method" in text
     assert "## Held for the operator" in text

@@ -43,7 +43,7 @@ import numpy as np
 import yaml
 
 from mlmd.host import cpu_ticks, machine_facts, steal_since
-from mlmd.model import TASKS
+from mlmd.model import TASKS, video_type_of_task
 
 LIGHTINGS = ("bright", "dim")
 METHODS = {"vima": "VIMA one-shot", "mlm_s": "MLM(S)", "mlm_n": "MLM(N)"}
@@ -308,6 +308,10 @@ class JobResult:
     # task -> whether its template reads this job's demo (every template tried, once the
     # demo was read); the reliability the task choice weighs a reading by
     readings: dict[int, bool] = field(default_factory=dict)
+    # the classifier's own label (CLASSIFY's task and confidence), None where the job
+    # named its task or stopped before
+    classified_task: int | None = None
+    classified_confidence: float | None = None
 
 
 def run_job(
@@ -341,11 +345,14 @@ def run_job(
         record = journal.get(job_id)
         stage_s: dict[str, float] = {}
         goal = None
+        classified: dict = {}
         for t in journal.transitions(job_id):
             if t.from_state is not None and "elapsed_s" in t.data:
                 stage_s[str(t.from_state)] = stage_s.get(str(t.from_state), 0.0) + float(t.data["elapsed_s"])
             if "goal_reached" in t.data:
                 goal = t.data["goal_reached"]
+            if t.from_state == State.CLASSIFY and "confidence" in t.data and not setup.task_given:
+                classified = t.data
         success, eid = False, None
         if final_state == State.DONE:
             scene = store.load_stage(job_id, State.DETECT)
@@ -368,6 +375,8 @@ def run_job(
             eid,
             stage_s,
             readings,
+            classified.get("task"),
+            classified.get("confidence"),
         )
     finally:
         journal.close()
@@ -617,8 +626,19 @@ def summarise(results: Mapping[str, list[JobResult]], tasks: Sequence[int], ligh
                     "before_execution_ms": _median_ms(before_execution(mine)),
                     "failures": failures,
                     "template_reads": _read_rates(mine),
+                    "classifier_right_rate": _classifier_right(mine),
                 }
     return out
+
+
+def _classifier_right(results: Sequence[JobResult]) -> float | None:
+    """The share of these jobs whose classifier label has the demo's video type (tasks 1 and
+    3 share one, told apart by the job's nouns afterwards); None where none was classified."""
+    read = [r for r in results if r.classified_task is not None]
+    if not read:
+        return None
+    right = sum(video_type_of_task(r.classified_task) == video_type_of_task(r.task) for r in read)
+    return right / len(read)
 
 
 def compare_pairs(base: Sequence[JobResult], other: Sequence[JobResult], settings: Sequence[str]) -> dict:

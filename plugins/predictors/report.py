@@ -78,6 +78,12 @@ def write_markdown(
         str,
         lambda c, m, task: _pct(c.get("held_rate")),
     )
+    table(
+        "## The classifier's own label of the demo's video type (before the templates settle an unsure one)",
+        tasks,
+        str,
+        lambda c, m, task: _pct(c.get("classifier_right_rate")),
+    )
     table("## The task template's own goal_reached (for comparison)", tasks, str,
           lambda c, m, task: _pct(c["goal_reached_rate"]))  # fmt: skip
     table(
