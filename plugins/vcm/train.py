@@ -419,16 +419,19 @@ def train(
                 f"not fitted: {len(val_clips)} validation videos, fewer than {MIN_CALIBRATION_VIDEOS}"
             )
     metrics["temperature"] = temperature
-    head = None
-    if settings.changes:
-        head = fit_head(train_items, val_items, settings.seed, bar)
-    return _export_classifier(model, settings, temperature, head, val_items, logits, out, metrics, bar)
+    head, val_changes = (
+        fit_head(train_items, val_items, settings.seed, bar) if settings.changes else (None, None)
+    )
+    return _export_classifier(
+        model, settings, temperature, head, val_items, logits, out, metrics, val_changes
+    )
 
 
 def fit_head(
     train_items: Sequence[VideoItem], val_items: Sequence[VideoItem], seed: int, bar: Bar
-) -> ChangesHead:
-    """The demo's changes head.
+) -> tuple[ChangesHead, np.ndarray]:
+    """The demo's changes head, and the validation videos' features (each video is decoded
+    once: they serve the fit or the pool, and the validation).
 
     With enough validation videos to fit the pool (:data:`MIN_CALIBRATION_VIDEOS`) it is
     fitted on the training videos alone, with label smoothing, and the pool weighs it.
@@ -437,12 +440,16 @@ def fit_head(
     and a smoothed head's capped certainty handed the decision to the network, the weaker
     expert at 10 a type (session 16: 75% against the head's 91% on 300 test demos; fused
     92% smoothed, 96% not)."""
-    items = list(train_items) if pool_is_fitted(val_items) else [*train_items, *val_items]
-    features = changes_features(items, bar)
+    features = changes_features(train_items, bar)
+    val_features = changes_features(val_items, bar)
+    items = list(train_items)
+    if not pool_is_fitted(val_items):
+        features, items = np.concatenate([features, val_features]), [*items, *val_items]
     labels = [it.label for it in items]
-    return fit_changes_head(
+    head = fit_changes_head(
         features, labels, len(VIDEO_TYPES), seed, label_smoothing=head_smoothing(val_items)
     )
+    return head, val_features
 
 
 def changes_features(items: Sequence[VideoItem], bar: Bar) -> np.ndarray:
@@ -451,7 +458,7 @@ def changes_features(items: Sequence[VideoItem], bar: Bar) -> np.ndarray:
     for k, it in enumerate(items):
         rows.append(video_changes(it.path))
         bar.show("changes", k + 1, len(items))
-    return np.stack(rows)
+    return np.stack(rows) if rows else np.zeros((0, FEATURES), np.float32)
 
 
 def _export_classifier(
@@ -463,10 +470,11 @@ def _export_classifier(
     logits: torch.Tensor | None,
     out: Path,
     metrics: dict,
-    bar: Bar,
+    val_changes: np.ndarray | None = None,
 ) -> dict:
     """Validate what the file will classify with (the network, fused with the changes head
-    when there is one, that sum calibrated again), write ``vcm.pt``, metrics and confusion."""
+    when there is one, that sum calibrated again), write ``vcm.pt``, metrics and confusion.
+    ``val_changes``: the validation videos' change features, as :func:`fit_head` gives them."""
     pool_weights = UNCALIBRATED_POOL_WEIGHTS
     if logits is not None:
         labels = np.array([it.label for it in val_items])
@@ -475,7 +483,7 @@ def _export_classifier(
         if head is not None:
             metrics["validation_timesformer"] = evaluation(logits, labels, temperature, lighting)
             with torch.inference_mode():
-                head_log_p = F.log_softmax(head(torch.from_numpy(changes_features(val_items, bar))), dim=1)
+                head_log_p = F.log_softmax(head(torch.from_numpy(val_changes)), dim=1)
             network_log_p = F.log_softmax(logits / temperature, dim=1)
             if pool_is_fitted(val_items):
                 pool_weights = fit_pool_weights(network_log_p, head_log_p, torch.from_numpy(labels))
@@ -553,9 +561,9 @@ def add_changes_head(
         metrics[key] = base_manifest.get(key)
     if "pretraining" in base_manifest:
         metrics["init"] = base_manifest["pretraining"]
-    head = fit_head(train_items, val_items, seed, bar)
+    head, val_changes = fit_head(train_items, val_items, seed, bar)
     return _export_classifier(
-        loaded.model, settings, loaded.temperature, head, val_items, logits, out, metrics, bar
+        loaded.model, settings, loaded.temperature, head, val_items, logits, out, metrics, val_changes
     )
 
 
