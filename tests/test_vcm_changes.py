@@ -9,11 +9,14 @@ import pytest
 import torch
 from mlmd_plugins.vcm import training_items
 from mlmd_plugins.vcm.changes import (
-    FEATURES,
     MAX_REGIONS,
+    MOTION_FEATURES,
+    STILL_FEATURES,
+    ChangesHead,
     binned,
     changed_regions,
     demo_changes,
+    feature_count,
     fit_changes_head,
     settle_events,
     still_features,
@@ -21,7 +24,7 @@ from mlmd_plugins.vcm.changes import (
 )
 from mlmd_plugins.vcm.classifier import VcmClassifier, load_weights
 from mlmd_plugins.vcm.model import VcmConfig
-from mlmd_plugins.vcm.places import KINDS, PLACE_FEATURES, changed_places, place_features
+from mlmd_plugins.vcm.places import KINDS, PLACE_FEATURES, changed_places, place_features, scale
 from mlmd_plugins.vcm.ship import ship
 from mlmd_plugins.vcm.train import (
     MIN_CALIBRATION_VIDEOS,
@@ -70,7 +73,7 @@ def test_curves_are_binned_to_the_same_length_whatever_the_demo_length():
 def test_a_demo_gives_one_vector_of_every_feature(toy):
     video = next((toy / "rearrange").glob("*.mp4"))
     features = video_changes(video)
-    assert features.shape == (FEATURES,) and features.dtype == np.float32
+    assert features.shape == (feature_count(),) and features.dtype == np.float32
     assert np.isfinite(features).all()
     regions = features[48 : 48 + MAX_REGIONS + 1]
     assert regions.sum() == 1.0  # one-hot: the count of changed regions
@@ -89,7 +92,7 @@ def test_the_decoded_demos_motion_is_read_once_for_both_stages(toy):
 def test_the_head_learns_features_that_tell_types_apart():
     rng = np.random.default_rng(0)
     labels = np.repeat(np.arange(5), 20)
-    features = rng.normal(0.0, 1.0, (100, FEATURES)).astype(np.float32)
+    features = rng.normal(0.0, 1.0, (100, feature_count())).astype(np.float32)
     features[np.arange(100), labels] += 3.0  # one informative feature a type
     head = fit_changes_head(features, labels, 5, seed=0, steps=200)
     with torch.inference_mode():
@@ -102,7 +105,7 @@ def test_a_feature_no_training_demo_had_does_not_make_the_head_certain():
     # always 0, and standardised by that ~0 spread it turned a demo into a certainty
     rng = np.random.default_rng(1)
     labels = np.repeat(np.arange(5), 8)
-    features = rng.normal(0.0, 1.0, (40, FEATURES)).astype(np.float32)
+    features = rng.normal(0.0, 1.0, (40, feature_count())).astype(np.float32)
     unseen = 48 + 7
     features[:, unseen] = 0.0
     head = fit_changes_head(features, labels, 5, seed=0, steps=200)
@@ -124,12 +127,13 @@ def test_a_trained_file_carries_the_head_and_the_classifier_fuses_it(toy, tmp_pa
     # 6 validation videos are too few to calibrate the product on: the experts are pooled
     assert len(val) < MIN_CALIBRATION_VIDEOS
     assert data["changes"]["pool_weights"] == list(UNCALIBRATED_POOL_WEIGHTS) == [0.5, 0.5]
-    assert data["changes"]["features"] == FEATURES
+    assert data["changes"]["features"] == feature_count()
+    assert data["changes"]["place_scales"] == [192]
     clf = VcmClassifier({"weights": str(tmp_path / "run" / "vcm.pt")})
     clf.activate()  # the warm-up passes read blank changes too
     video = val[0].path
     clip, changes = clf.inputs(video)
-    assert changes is not None and changes.shape == (FEATURES,)
+    assert changes is not None and changes.shape == (feature_count(),)
     fused = clf.probabilities_of(clip, changes)
     assert set(fused) == set(VIDEO_TYPES) and abs(sum(fused.values()) - 1.0) < 1e-6
     assert clf.probabilities(video) == pytest.approx(fused)
@@ -272,3 +276,68 @@ def test_a_long_still_moment_counts_as_a_held_position():
     found = DemoMotion(small, motion, 1.0, ())
     held_half, held_long, longest = still_features(found)[:3]
     assert held_half * 4 == 1 and held_long * 4 == 1 and longest == pytest.approx(1.0)
+
+
+def test_a_reading_at_another_size_scales_its_pixel_sizes():
+    ref = scale(192)
+    assert (ref.min_region, ref.ring, ref.table_window) == (24, 13, 84)  # the constants themselves
+    big = scale(384)
+    assert (big.min_region, big.ring, big.table_window) == (96, 27, 168)
+    assert big.ring % 2 == 1  # a structuring element has a centre
+    for bad in (16, 5000, 200.5):
+        with pytest.raises(ValueError, match="whole number of pixels"):
+            scale(bad)
+
+
+def test_the_same_scene_reads_alike_at_each_size():
+    start = _scene([(40, 40), (120, 60)])
+    end = _scene([(226, 226), (120, 60)])
+    for px in (160, 256, 320):
+        places = changed_places(start, end, px)
+        kinds = {p.kind: p.in_container for p in places}
+        assert kinds == {"left": False, "arrived": True}, px
+        assert max(p.area for p in places) > px * px / 2000  # areas are in the size's pixels
+
+
+def test_a_head_reads_start_and_end_at_each_of_its_sizes(toy):
+    video = next((toy / "same_shape").glob("*.mp4"))
+    decoded = decode(video)
+    one, two = demo_changes(decoded, (192,)), demo_changes(decoded, (192, 320))
+    assert one.shape == (feature_count((192,)),) and two.shape == (feature_count((192, 320)),)
+    assert feature_count((192, 320)) == MOTION_FEATURES + STILL_FEATURES + 2 * PLACE_FEATURES
+    assert np.array_equal(two[: one.size], one)  # the first size's numbers, then the second's
+    at_320 = place_features(changed_places(decoded.bgr[0], decoded.bgr[-1], 320))
+    assert np.array_equal(two[one.size :], at_320)
+    head = ChangesHead(5, (192, 320))
+    assert head.features == two.size and np.array_equal(head.read(decoded), two)
+    with pytest.raises(ValueError, match=r"expected \(N, "):
+        fit_changes_head(np.zeros((10, one.size), np.float32), [0] * 10, 5, 0, place_scales=(192, 320))
+
+
+def test_a_file_records_the_sizes_its_head_reads_at_and_the_classifier_reads_so(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    settings = TrainSettings(model=TINY, epochs=1, place_scales=(256, 320))
+    metrics = train(tr, val, settings, tmp_path / "run", progress=False, log=lambda s: None)
+    weights = tmp_path / "run" / "vcm.pt"
+    data = torch.load(weights, weights_only=True)
+    assert data["changes"]["place_scales"] == [256, 320] == metrics["changes_head"]["place_scales"]
+    assert data["changes"]["features"] == feature_count((256, 320))
+    clf = VcmClassifier({"weights": str(weights)})
+    clf.activate()
+    _, changes = clf.inputs(val[0].path)
+    assert np.array_equal(changes, video_changes(val[0].path, (256, 320)))
+    # a file from before session 17 names no sizes: its head read at 192 alone
+    train(tr, val, TrainSettings(model=TINY, epochs=1), tmp_path / "old", progress=False, log=lambda s: None)
+    old = torch.load(tmp_path / "old" / "vcm.pt", weights_only=True)
+    del old["changes"]["place_scales"]
+    torch.save(old, tmp_path / "old.pt")
+    assert load_weights(tmp_path / "old.pt").changes.place_scales == (192,)
+    # sizes that do not match the head's input are refused, naming the file
+    data["changes"]["place_scales"] = [192]
+    torch.save(data, tmp_path / "wrong.pt")
+    with pytest.raises(ConfigError, match=r"wrong\.pt.*reads 88 features.*computes 76 at \(192,\) px"):
+        load_weights(tmp_path / "wrong.pt")
+    data["changes"]["place_scales"] = [8]
+    torch.save(data, tmp_path / "tiny.pt")
+    with pytest.raises(ConfigError, match="place_scales: a place reading's size"):
+        load_weights(tmp_path / "tiny.pt")

@@ -6,6 +6,7 @@ import json
 
 import pytest
 import torch
+from mlmd_plugins.vcm.changes import PLACE_SCALES
 from mlmd_plugins.vcm.classifier import DEFAULT_WEIGHTS, load_weights
 from mlmd_plugins.vcm.model import TimeSformer, VcmConfig, count_flops, count_parameters
 from mlmd_plugins.vcm.ship import MAX_BYTES, manifest_path, sha256
@@ -78,6 +79,10 @@ def test_shipped_changes_heads_are_described_with_the_network_they_were_added_to
         return
     assert list(loaded.pool_weights) == pytest.approx(m["changes_head"]["pool_weights"])
     assert count_parameters(loaded.changes) == m["changes_head"]["parameters"]
+    # the sizes its head reads START and END at: the file's, the manifest's and its command's
+    scales = loaded.changes.place_scales
+    assert list(scales) == m["changes_head"]["place_scales"]
+    assert scales == PLACE_SCALES or f"--place-scales {','.join(map(str, scales))}" in m["command"]
     # the network came from an earlier file: its hash and how it was made are kept
     base = m["base"]
     assert len(base["sha256"]) == 64 and base["sha256"] != m["sha256"]

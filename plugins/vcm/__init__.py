@@ -119,6 +119,13 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
         help="the network alone: no head reading the demo's changes beside it",
     )
     parser.add_argument(
+        "--place-scales",
+        type=place_scales_arg,
+        default=None,
+        help="comma-separated sizes (px) the changes head reads START and END at (default 192; "
+        "at 10 demos a type 256,320 classified 2 points more test demos right, session 17)",
+    )
+    parser.add_argument(
         "--base",
         type=Path,
         default=None,
@@ -164,7 +171,24 @@ def settings_from_args(args: argparse.Namespace, num_classes: int = 5):
         targets="activity" if args.pretrain else "video_type",
         init=str(args.init) if args.init else "",
         changes=not args.no_changes and not args.pretrain,
+        place_scales=_place_scales(args),
     )
+
+
+def place_scales_arg(text: str) -> tuple[int, ...]:
+    """``--place-scales``: comma-separated whole pixel sizes, each checked."""
+    from .changes import checked_scales
+
+    try:
+        return checked_scales(int(part) for part in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
+
+
+def _place_scales(args: argparse.Namespace) -> tuple[int, ...]:
+    from .changes import PLACE_SCALES
+
+    return args.place_scales or PLACE_SCALES
 
 
 def training_items(
@@ -189,6 +213,8 @@ def run_train(args: argparse.Namespace) -> int:
     heads = None
     try:
         command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:] if a != "--finish")
+        if args.place_scales and (args.pretrain or args.no_changes):
+            raise ValueError("--place-scales sets how the changes head reads; there is none to read with")
         if args.base is not None:
             if args.pretrain or args.no_changes:
                 raise ValueError("--base adds a changes head; it cannot go with --pretrain or --no-changes")
@@ -196,7 +222,16 @@ def run_train(args: argparse.Namespace) -> int:
                 args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
             )
             metrics = add_changes_head(
-                args.base, tr, val, args.out, args.seed, args.threads, args.cache, command, not args.quiet
+                args.base,
+                tr,
+                val,
+                args.out,
+                args.seed,
+                args.threads,
+                args.cache,
+                command,
+                not args.quiet,
+                _place_scales(args),
             )
             return _said(metrics, tr, val, args.out)
         if args.pretrain:

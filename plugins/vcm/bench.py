@@ -257,7 +257,8 @@ def run_bench(args: argparse.Namespace) -> int:
             if loaded.changes is not None:
                 report["model"]["changes_head"] = {
                     "parameters": count_parameters(loaded.changes),
-                    "flops": count_head_flops(cfg.num_classes),
+                    "flops": count_head_flops(loaded.changes),
+                    "place_scales": list(loaded.changes.place_scales),
                 }
             video = args.latency_video or _nearest_5s(test_items)
             report["latency"] = latency(last_classifier, video, args.runs)

@@ -21,7 +21,8 @@ resolution, for about 7 ms a demo:
   where it is neither at START nor at END (an intermediate position), and how many
   separate times the changed regions settled into their END state (one per carry);
 - where the moved objects went, on the table or into a container, read from START and
-  END at a higher resolution (:mod:`.places`).
+  END at a higher resolution (:mod:`.places`), at each of the sizes the head was fitted
+  with (its ``place_scales``, recorded in the weights).
 
 The head is a one-hidden-layer MLP on those numbers, standardised by the training set's
 statistics. Its log-probabilities and the TimeSformer's calibrated ones are added, each
@@ -44,7 +45,7 @@ from torch import nn
 from mlmd.keyframes import DemoMotion, change_level, changed, demo_motion, still_runs
 from mlmd.video import SAMPLE_FPS, DecodedDemo
 
-from .places import PLACE_FEATURES, changed_places, place_features
+from .places import ANALYSIS_PX, PLACE_FEATURES, changed_places, place_features, scale
 
 BINS = 16
 MAX_REGIONS = 8
@@ -59,17 +60,35 @@ SETTLED_SHARE = 0.3
 CARRY_GAP_S = 0.4
 STILL_FEATURES = len(HELD_S) + 3
 MOTION_FEATURES = 3 * BINS + (MAX_REGIONS + 1) + 2
-FEATURES = MOTION_FEATURES + STILL_FEATURES + PLACE_FEATURES
+#: the sizes (px) START and END are read at (:mod:`.places`) unless a head says otherwise:
+#: the weights files from before session 17 read them at ANALYSIS_PX alone
+PLACE_SCALES = (ANALYSIS_PX,)
 HIDDEN = 64
 #: the head's label smoothing where a fitted pool weighs it (see :func:`.train.fit_head`)
 LABEL_SMOOTHING = 0.1
 
 
-def demo_changes(demo: DecodedDemo) -> np.ndarray:
-    """The feature vector (``FEATURES``, float32) of one decoded demo."""
+def feature_count(place_scales: Sequence[int] = PLACE_SCALES) -> int:
+    """How many numbers :func:`demo_changes` gives with START and END read at ``place_scales``."""
+    return MOTION_FEATURES + STILL_FEATURES + PLACE_FEATURES * len(place_scales)
+
+
+def checked_scales(place_scales: Sequence[int]) -> tuple[int, ...]:
+    """``place_scales`` as a tuple, each size checked (ValueError: none, or one out of range)."""
+    scales = tuple(place_scales)
+    if not scales:
+        raise ValueError("the changes head needs at least one size to read START and END at")
+    for px in scales:
+        scale(px)
+    return scales
+
+
+def demo_changes(demo: DecodedDemo, place_scales: Sequence[int] = PLACE_SCALES) -> np.ndarray:
+    """The feature vector (:func:`feature_count` numbers, float32) of one decoded demo, START
+    and END read at each of ``place_scales``."""
     found = demo_motion(demo)
-    places = changed_places(demo.bgr[0], demo.bgr[-1])
-    return np.concatenate([motion_features(found), still_features(found), place_features(places)])
+    places = [place_features(changed_places(demo.bgr[0], demo.bgr[-1], px)) for px in place_scales]
+    return np.concatenate([motion_features(found), still_features(found), *places])
 
 
 def motion_features(found: DemoMotion) -> np.ndarray:
@@ -165,15 +184,31 @@ def changed_regions(a: np.ndarray, b: np.ndarray) -> int:
 
 
 class ChangesHead(nn.Module):
-    """Video-type logits from a demo's change features."""
+    """Video-type logits from a demo's change features, START and END read at
+    ``place_scales`` (what :meth:`read` computes)."""
 
-    def __init__(self, classes: int, mean: np.ndarray | None = None, std: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        classes: int,
+        place_scales: Sequence[int] = PLACE_SCALES,
+        mean: np.ndarray | None = None,
+        std: np.ndarray | None = None,
+    ) -> None:
         super().__init__()
-        self.register_buffer("mean", torch.zeros(FEATURES) if mean is None else torch.as_tensor(mean).float())
-        self.register_buffer("std", torch.ones(FEATURES) if std is None else torch.as_tensor(std).float())
-        self.net = nn.Sequential(
-            nn.Linear(FEATURES, HIDDEN), nn.GELU(), nn.Dropout(0.2), nn.Linear(HIDDEN, classes)
-        )
+        self.place_scales = checked_scales(place_scales)
+        n = self.features
+        self.register_buffer("mean", torch.zeros(n) if mean is None else torch.as_tensor(mean).float())
+        self.register_buffer("std", torch.ones(n) if std is None else torch.as_tensor(std).float())
+        self.net = nn.Sequential(nn.Linear(n, HIDDEN), nn.GELU(), nn.Dropout(0.2), nn.Linear(HIDDEN, classes))
+
+    @property
+    def features(self) -> int:
+        """How many numbers the head reads."""
+        return feature_count(self.place_scales)
+
+    def read(self, demo: DecodedDemo) -> np.ndarray:
+        """The head's input from a decoded demo."""
+        return demo_changes(demo, self.place_scales)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return self.net((features - self.mean) / self.std)
@@ -186,19 +221,26 @@ def fit_changes_head(
     seed: int,
     steps: int = 600,
     label_smoothing: float = LABEL_SMOOTHING,
+    place_scales: Sequence[int] = PLACE_SCALES,
 ) -> ChangesHead:
-    """Train a head on (N, FEATURES) features, full batch (a few seconds for 200 demos).
+    """Train a head on (N, :func:`feature_count`) features read at ``place_scales``, full
+    batch (a few seconds for 200 demos).
 
     ``label_smoothing`` caps how sure the head can be; see :func:`.train.fit_head` for
     when it is 0."""
     x = torch.as_tensor(np.asarray(features, np.float32))
+    if x.ndim != 2 or x.shape[1] != feature_count(place_scales):
+        raise ValueError(
+            f"features of shape {tuple(x.shape)}: expected (N, {feature_count(place_scales)}) "
+            f"for START and END read at {tuple(place_scales)} px"
+        )
     y = torch.as_tensor(np.asarray(labels, np.int64))
     torch.manual_seed(seed)
     std = x.std(0)
     # a feature the training demos never varied (a region count none of them had) is
     # not scaled up: standardised by its ~0 spread, a demo that has it read as certain
     std = torch.where(std > 1e-6, std + 1e-3, torch.ones_like(std))
-    head = ChangesHead(classes, x.mean(0).numpy(), std.numpy())
+    head = ChangesHead(classes, place_scales, x.mean(0).numpy(), std.numpy())
     # weight decay 0.1: a head fitted on 40 demos (10 a type) generalised better than at 0.01
     opt = torch.optim.AdamW(head.parameters(), lr=1e-2, weight_decay=0.1)
     head.train()
@@ -217,14 +259,15 @@ def fused_logits(
     return weights[0] * network_log_p + weights[1] * F.log_softmax(head_logits, dim=-1)
 
 
-def count_head_flops(classes: int) -> int:
+def count_head_flops(head: ChangesHead) -> int:
     """The head's FLOPs, a multiply-add counted as two as :func:`.model.count_flops` does
     (standardising, the hidden layer and its GELU, the output layer)."""
-    return 2 * FEATURES + 2 * FEATURES * HIDDEN + 8 * HIDDEN + 2 * HIDDEN * classes
+    n, classes = head.features, head.net[-1].out_features
+    return 2 * n + 2 * n * HIDDEN + 8 * HIDDEN + 2 * HIDDEN * classes
 
 
-def video_changes(video: Path) -> np.ndarray:
+def video_changes(video: Path, place_scales: Sequence[int] = PLACE_SCALES) -> np.ndarray:
     """The feature vector of a demo video, decoded as a job decodes it."""
     from mlmd.video import decode
 
-    return demo_changes(decode(video))
+    return demo_changes(decode(video), place_scales)

@@ -129,18 +129,25 @@ def load_weights(path: Path, head: bool = True) -> LoadedModel:
 
 def _changes_head(path: Path, saved: dict, classes: int) -> tuple[ChangesHead, tuple[float, float]]:
     """The changes head of a weights file and its pool weights; ConfigError when the head
-    reads other features than this mlmd computes (a file from before session 15)."""
-    from .changes import FEATURES, ChangesHead
+    reads other features than this mlmd computes (a file from before session 15). A file
+    from before session 17 names no ``place_scales``: it read START and END at the one
+    size there was then."""
+    from .changes import PLACE_SCALES, ChangesHead, checked_scales, feature_count
 
-    if saved.get("features") != FEATURES:
+    where = "stages.classifier.settings.weights"
+    try:
+        scales = checked_scales(int(px) for px in saved.get("place_scales", PLACE_SCALES))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(path, where, f"its changes head's place_scales: {exc}") from None
+    if saved.get("features") != feature_count(scales):
         raise ConfigError(
             path,
-            "stages.classifier.settings.weights",
+            where,
             f"its changes head reads {saved.get('features', 59)} features of a demo, this mlmd "
-            f"computes {FEATURES}: fit a new head beside its network with 'mlmd train vcm DATA "
-            f"--base {path} ...' (its manifest names the data and the split)",
+            f"computes {feature_count(scales)} at {scales} px: fit a new head beside its network "
+            f"with 'mlmd train vcm DATA --base {path} ...' (its manifest names the data and the split)",
         )
-    head = ChangesHead(classes)
+    head = ChangesHead(classes, scales)
     head.load_state_dict(saved["state_dict"])
     head.eval()
     a, b = saved["pool_weights"]
@@ -221,9 +228,7 @@ class VcmClassifier(Component):
         blank = np.zeros((cfg.frames, cfg.image_size, cfg.image_size, 3), np.uint8)
         still = None
         if self.loaded.changes is not None:
-            from .changes import FEATURES
-
-            still = np.zeros(FEATURES, np.float32)
+            still = np.zeros(self.loaded.changes.features, np.float32)
         for _ in range(WARM_UP_PASSES):
             self.probabilities_of(blank, still)
 
@@ -237,11 +242,8 @@ class VcmClassifier(Component):
         return np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
 
     def _changes_of(self, decoded: DecodedDemo) -> np.ndarray | None:
-        if self._loaded().changes is None:
-            return None
-        from .changes import demo_changes
-
-        return demo_changes(decoded)
+        head = self._loaded().changes
+        return None if head is None else head.read(decoded)
 
     def inputs(self, video: Path, frame_count: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """What the network reads of a video file: the clip, and the change features when

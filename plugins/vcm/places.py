@@ -8,8 +8,9 @@ same-shape demo (every object of a shape into one container), or a follow-motion
 (one object across the table) from a simple one (one object into a container). The
 TimeSformer trained on 40 demos a type confuses exactly those pairs.
 
-Here START and END are shrunk to ``ANALYSIS_PX`` in colour (a part is about 5 pixels, a
-container 25-35) and each region that differs between them is read:
+Here START and END are shrunk to a square of a few hundred pixels in colour (at
+``ANALYSIS_PX``, 192, a part is about 5 pixels, a container 25-35) and each region that
+differs between them is read:
 
 - **left** or **arrived**: whether something distinct from its surroundings was there in
   START and is not in END (an object left), or the other way round (an object arrived);
@@ -24,6 +25,12 @@ container 25-35) and each region that differs between them is read:
 
 From those, ``PLACE_FEATURES`` numbers: how many regions of each kind are on the table
 and in a container, and the highest container scores of the regions left and arrived.
+
+A reading can be made at other sizes than ``ANALYSIS_PX`` (:func:`scale`): the pixel
+sizes below are given at ANALYSIS_PX and scale with it. The changes head reads at the
+sizes its weights name (:data:`.changes.PLACE_SCALES`): at 10 demos a type, 256 and 320
+px together told 2 points more demos apart than 192 alone (session 17), since adjacent
+parts that merge into one region at one size part at another.
 """
 
 from __future__ import annotations
@@ -35,7 +42,10 @@ import numpy as np
 
 from mlmd.keyframes import change_level, contrast_share, shrink
 
+#: the reference size (pixels, square) of the reading: the pixel sizes below are at it
 ANALYSIS_PX = 192
+#: the sizes a reading may be made at (:func:`scale`)
+SCALE_RANGE = (64, 1024)
 #: a changed region smaller than this (pixels at ANALYSIS_PX) is noise
 MIN_REGION_PX = 24
 #: the ring around a region that tells what it lies on (diameter of the dilation, pixels)
@@ -55,9 +65,30 @@ PLACE_FEATURES = 2 * len(KINDS) + 2 * SCORES_KEPT
 
 
 @dataclass(frozen=True)
+class Scale:
+    """The size (pixels, square) START and END are read at, and the pixel sizes of the
+    reading there: ``MIN_REGION_PX``, ``RING_PX`` and ``TABLE_WINDOW_PX`` scaled from
+    ANALYSIS_PX (areas by its square)."""
+
+    px: int
+    min_region: int
+    ring: int
+    table_window: int
+
+
+def scale(px: int) -> Scale:
+    """The reading at ``px`` (ValueError outside ``SCALE_RANGE``)."""
+    lo, hi = SCALE_RANGE
+    if not isinstance(px, int) or not lo <= px <= hi:
+        raise ValueError(f"a place reading's size must be a whole number of pixels in [{lo}, {hi}]: {px!r}")
+    f = px / ANALYSIS_PX
+    return Scale(px, round(MIN_REGION_PX * f * f), round(RING_PX * f) | 1, round(TABLE_WINDOW_PX * f))
+
+
+@dataclass(frozen=True)
 class ChangedPlace:
     """One region that differs between START and END: what happened there (``KINDS``), its
-    container score (see the module docstring) and its area in pixels at ANALYSIS_PX."""
+    container score (see the module docstring) and its area in pixels at the reading's size."""
 
     kind: str
     container_score: float
@@ -68,27 +99,28 @@ class ChangedPlace:
         return self.container_score > IN_CONTAINER
 
 
-def analysis_frame(bgr: np.ndarray) -> np.ndarray:
-    """A colour frame shrunk to ANALYSIS_PX square and lightly blurred (float32)."""
-    small = shrink(bgr, ANALYSIS_PX)
+def analysis_frame(bgr: np.ndarray, px: int = ANALYSIS_PX) -> np.ndarray:
+    """A colour frame shrunk to ``px`` square and lightly blurred (float32)."""
+    small = shrink(bgr, px)
     return cv2.GaussianBlur(small.astype(np.float32), (5, 5), 0)
 
 
-def changed_places(start_bgr: np.ndarray, end_bgr: np.ndarray) -> list[ChangedPlace]:
-    """Every region that differs between a demo's first and last frames, read."""
-    start, end = analysis_frame(start_bgr), analysis_frame(end_bgr)
+def changed_places(start_bgr: np.ndarray, end_bgr: np.ndarray, px: int = ANALYSIS_PX) -> list[ChangedPlace]:
+    """Every region that differs between a demo's first and last frames, read at ``px``."""
+    at = scale(px)
+    start, end = analysis_frame(start_bgr, px), analysis_frame(end_bgr, px)
     start_grey, end_grey = _grey(start), _grey(end)
     level = change_level(start_grey)
     unit = max(1.0, contrast_share(start_grey))  # of the container score
     mask = (np.abs(start_grey - end_grey) > level).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    table = _table_colour(start)
-    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (RING_PX, RING_PX))
+    table = _table_colour(start, at.table_window)
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (at.ring, at.ring))
     places = []
-    pad = RING_PX // 2 + 1
+    pad = at.ring // 2 + 1
     for k in range(1, count):
         area = int(stats[k, cv2.CC_STAT_AREA])
-        if area < MIN_REGION_PX:
+        if area < at.min_region:
             continue
         # the region's box, grown by the ring: a few hundred pixels instead of the frame
         x, y, w, h = (int(v) for v in stats[k, :4])
@@ -123,11 +155,11 @@ def _grey(frame: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
 
 
-def _table_colour(frame: np.ndarray) -> np.ndarray:
-    """The table's colour at every pixel: the median over about TABLE_WINDOW_PX, per channel."""
+def _table_colour(frame: np.ndarray, window_px: int) -> np.ndarray:
+    """The table's colour at every pixel: the median over about ``window_px``, per channel."""
     side = frame.shape[0] // TABLE_SCALE
     small = cv2.resize(np.clip(frame, 0, 255).astype(np.uint8), (side, side), interpolation=cv2.INTER_AREA)
-    window = TABLE_WINDOW_PX // TABLE_SCALE | 1  # odd
+    window = window_px // TABLE_SCALE | 1  # odd
     median = np.dstack([cv2.medianBlur(small[..., c], window) for c in range(3)])
     return cv2.resize(median, frame.shape[1::-1], interpolation=cv2.INTER_LINEAR).astype(np.float32)
 

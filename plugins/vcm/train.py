@@ -37,10 +37,11 @@ from mlmd.model import VIDEO_TYPES
 
 from .calibration import expected_calibration_error, fit_pool_weights, fit_temperature
 from .changes import (
-    FEATURES,
     LABEL_SMOOTHING,
+    PLACE_SCALES,
     ChangesHead,
     count_head_flops,
+    feature_count,
     fit_changes_head,
     fused_logits,
     video_changes,
@@ -118,6 +119,8 @@ class TrainSettings:
     precision: str = "float32"
     #: also fit the demo's changes head (:mod:`.changes`) beside the trained network
     changes: bool = True
+    #: the sizes (px) the changes head reads START and END at (:mod:`.places`)
+    place_scales: tuple[int, ...] = PLACE_SCALES
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -240,6 +243,8 @@ def _settings_from_dict(d: dict) -> TrainSettings:
     d["model"] = VcmConfig.from_dict(d["model"])
     aug = {k: tuple(v) if isinstance(v, list) else v for k, v in d["augment"].items()}
     d["augment"] = Augment(**aug)
+    if "place_scales" in d:
+        d["place_scales"] = tuple(d["place_scales"])
     return TrainSettings(**d)
 
 
@@ -420,7 +425,9 @@ def train(
             )
     metrics["temperature"] = temperature
     head, val_changes = (
-        fit_head(train_items, val_items, settings.seed, bar) if settings.changes else (None, None)
+        fit_head(train_items, val_items, settings.seed, bar, settings.place_scales)
+        if settings.changes
+        else (None, None)
     )
     return _export_classifier(
         model, settings, temperature, head, val_items, logits, out, metrics, val_changes
@@ -428,7 +435,11 @@ def train(
 
 
 def fit_head(
-    train_items: Sequence[VideoItem], val_items: Sequence[VideoItem], seed: int, bar: Bar
+    train_items: Sequence[VideoItem],
+    val_items: Sequence[VideoItem],
+    seed: int,
+    bar: Bar,
+    place_scales: Sequence[int] = PLACE_SCALES,
 ) -> tuple[ChangesHead, np.ndarray]:
     """The demo's changes head, and the validation videos' features (each video is decoded
     once: they serve the fit or the pool, and the validation).
@@ -440,25 +451,33 @@ def fit_head(
     and a smoothed head's capped certainty handed the decision to the network, the weaker
     expert at 10 a type (session 16: 75% against the head's 91% on 300 test demos; fused
     92% smoothed, 96% not)."""
-    features = changes_features(train_items, bar)
-    val_features = changes_features(val_items, bar)
+    features = changes_features(train_items, bar, place_scales)
+    val_features = changes_features(val_items, bar, place_scales)
     items = list(train_items)
     if not pool_is_fitted(val_items):
         features, items = np.concatenate([features, val_features]), [*items, *val_items]
     labels = [it.label for it in items]
     head = fit_changes_head(
-        features, labels, len(VIDEO_TYPES), seed, label_smoothing=head_smoothing(val_items)
+        features,
+        labels,
+        len(VIDEO_TYPES),
+        seed,
+        label_smoothing=head_smoothing(val_items),
+        place_scales=place_scales,
     )
     return head, val_features
 
 
-def changes_features(items: Sequence[VideoItem], bar: Bar) -> np.ndarray:
-    """(N, FEATURES) change features of videos, each decoded as a job decodes its demo."""
+def changes_features(
+    items: Sequence[VideoItem], bar: Bar, place_scales: Sequence[int] = PLACE_SCALES
+) -> np.ndarray:
+    """(N, :func:`.changes.feature_count`) change features of videos, START and END read at
+    ``place_scales``, each decoded as a job decodes its demo."""
     rows = []
     for k, it in enumerate(items):
-        rows.append(video_changes(it.path))
+        rows.append(video_changes(it.path, place_scales))
         bar.show("changes", k + 1, len(items))
-    return np.stack(rows) if rows else np.zeros((0, FEATURES), np.float32)
+    return np.stack(rows) if rows else np.zeros((0, feature_count(place_scales)), np.float32)
 
 
 def _export_classifier(
@@ -497,8 +516,9 @@ def _export_classifier(
     if head is not None:
         metrics["changes_head"] = {
             "parameters": count_parameters(head),
-            "flops": count_head_flops(len(VIDEO_TYPES)),
-            "features": FEATURES,
+            "flops": count_head_flops(head),
+            "features": head.features,
+            "place_scales": list(head.place_scales),
             "pool_weights": list(pool_weights),
             "fitted_on": "training videos" if pool_is_fitted(val_items) else "training and validation videos",
             "label_smoothing": head_smoothing(val_items),
@@ -523,10 +543,12 @@ def add_changes_head(
     cache_dir: Path | None = None,
     command: str = "",
     progress: bool = True,
+    place_scales: Sequence[int] = PLACE_SCALES,
 ) -> dict:
     """A trained classifier file (``base``, e.g. a shipped ``vcm.pt``) with a changes head
     fitted beside its network, which is kept as it is: ``out/vcm.pt`` and its metrics. A
-    head the base has already is replaced.
+    head the base has already is replaced; the new one reads START and END at
+    ``place_scales``.
 
     ``train_items`` should be what the base network was trained on and ``val_items`` what
     it was not (its run's split: the same data, seed and fraction), since the fused output
@@ -541,7 +563,11 @@ def add_changes_head(
     # the network alone: a head the base may have (an older one) is replaced
     loaded = load_weights(Path(base), head=False)
     settings = TrainSettings(
-        model=loaded.config, normalisation=loaded.normalisation, seed=seed, threads=threads
+        model=loaded.config,
+        normalisation=loaded.normalisation,
+        seed=seed,
+        threads=threads,
+        place_scales=tuple(place_scales),
     )
     val_clips = Clips(val_items, loaded.config, Path(cache_dir) if cache_dir else out / "cache")
     logits = predict_logits(loaded.model, val_clips, settings) if len(val_clips) else None
@@ -550,7 +576,12 @@ def add_changes_head(
     metrics = {
         "command": command,
         # what decides this run: the head's seed; the network's own settings are the base's
-        "settings": {"seed": seed, "threads": threads, "model": loaded.config.to_dict()},
+        "settings": {
+            "seed": seed,
+            "threads": threads,
+            "place_scales": list(place_scales),
+            "model": loaded.config.to_dict(),
+        },
         "data": _data_summary(train_items, val_items),
         "parameters": count_parameters(loaded.model),
         "flops": count_flops(loaded.config),
@@ -561,7 +592,7 @@ def add_changes_head(
         metrics[key] = base_manifest.get(key)
     if "pretraining" in base_manifest:
         metrics["init"] = base_manifest["pretraining"]
-    head, val_changes = fit_head(train_items, val_items, seed, bar)
+    head, val_changes = fit_head(train_items, val_items, seed, bar, place_scales)
     return _export_classifier(
         loaded.model, settings, loaded.temperature, head, val_items, logits, out, metrics, val_changes
     )
@@ -648,7 +679,12 @@ def export(
     """The classifier file: everything needed to classify, nothing to resume training."""
     changes = None
     if head is not None:
-        changes = {"state_dict": head.state_dict(), "features": FEATURES, "pool_weights": list(pool_weights)}
+        changes = {
+            "state_dict": head.state_dict(),
+            "features": head.features,
+            "place_scales": list(head.place_scales),
+            "pool_weights": list(pool_weights),
+        }
     torch.save(
         {
             "changes": changes,
