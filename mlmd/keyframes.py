@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 import threading
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,9 +63,18 @@ def _small(bgr: np.ndarray) -> np.ndarray:
 def shrink(image: np.ndarray, size: int) -> np.ndarray:
     """``image`` as a ``size`` square: a Gaussian pyramid halves it without aliasing while
     it is at least twice as large, then an area resize."""
-    while min(image.shape[:2]) >= 2 * size:
-        image = cv2.pyrDown(image)
-    return cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
+    return shrink_each(image, (size,))[size]
+
+
+def shrink_each(image: np.ndarray, sizes: Sequence[int]) -> dict[int, np.ndarray]:
+    """:func:`shrink` to each of ``sizes``, down one pyramid (largest first, each halving
+    done once): the same squares as shrunk apart."""
+    out = {}
+    for size in sorted(set(sizes), reverse=True):
+        while min(image.shape[:2]) >= 2 * size:
+            image = cv2.pyrDown(image)
+        out[size] = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
+    return out
 
 
 def changed(a: np.ndarray, b: np.ndarray) -> float:

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from mlmd.keyframes import find_key_frames, still_runs
+from mlmd.keyframes import find_key_frames, shrink, shrink_each, still_runs
 from mlmd.model import KeyFrameKind
 from mlmd.video import decode
 
@@ -162,3 +162,14 @@ def test_a_thread_safe_detector_reads_the_key_frames_side_by_side_in_order(tmp_p
         assert frame.objects == (int(np.argmax(frame.image.sum(axis=2))),)
     assert len(detector.threads) > 1 and threading.current_thread().name not in detector.threads
     assert detection_pool(_CountingDetector()) is None  # not declared thread-safe: one at a time
+
+
+def test_shrinking_to_several_sizes_down_one_pyramid_gives_each_as_shrunk_alone():
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, (640, 640, 3), dtype=np.uint8)
+    sizes = (320, 96, 256, 192)
+    each = shrink_each(frame, sizes)
+    assert sorted(each) == sorted(sizes)
+    for size in sizes:
+        assert each[size].shape == (size, size, 3)
+        assert np.array_equal(each[size], shrink(frame, size))

@@ -45,7 +45,7 @@ from torch import nn
 from mlmd.keyframes import DemoMotion, change_level, changed, demo_motion, still_runs
 from mlmd.video import SAMPLE_FPS, DecodedDemo
 
-from .places import ANALYSIS_PX, PLACE_FEATURES, changed_places, place_features, scale
+from .places import ANALYSIS_PX, PLACE_FEATURES, place_features, places_at, scale
 
 BINS = 16
 MAX_REGIONS = 8
@@ -87,7 +87,7 @@ def demo_changes(demo: DecodedDemo, place_scales: Sequence[int] = PLACE_SCALES) 
     """The feature vector (:func:`feature_count` numbers, float32) of one decoded demo, START
     and END read at each of ``place_scales``."""
     found = demo_motion(demo)
-    places = [place_features(changed_places(demo.bgr[0], demo.bgr[-1], px)) for px in place_scales]
+    places = [place_features(p) for p in places_at(demo.bgr[0], demo.bgr[-1], place_scales)]
     return np.concatenate([motion_features(found), still_features(found), *places])
 
 

@@ -35,12 +35,13 @@ parts that merge into one region at one size part at another.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from mlmd.keyframes import change_level, contrast_share, shrink
+from mlmd.keyframes import change_level, contrast_share, shrink_each
 
 #: the reference size (pixels, square) of the reading: the pixel sizes below are at it
 ANALYSIS_PX = 192
@@ -99,16 +100,26 @@ class ChangedPlace:
         return self.container_score > IN_CONTAINER
 
 
-def analysis_frame(bgr: np.ndarray, px: int = ANALYSIS_PX) -> np.ndarray:
-    """A colour frame shrunk to ``px`` square and lightly blurred (float32)."""
-    small = shrink(bgr, px)
+def analysis_frame(small: np.ndarray) -> np.ndarray:
+    """A colour frame, shrunk (:func:`mlmd.keyframes.shrink`), lightly blurred (float32)."""
     return cv2.GaussianBlur(small.astype(np.float32), (5, 5), 0)
 
 
 def changed_places(start_bgr: np.ndarray, end_bgr: np.ndarray, px: int = ANALYSIS_PX) -> list[ChangedPlace]:
     """Every region that differs between a demo's first and last frames, read at ``px``."""
-    at = scale(px)
-    start, end = analysis_frame(start_bgr, px), analysis_frame(end_bgr, px)
+    return places_at(start_bgr, end_bgr, (px,))[0]
+
+
+def places_at(start_bgr: np.ndarray, end_bgr: np.ndarray, sizes: Sequence[int]) -> list[list[ChangedPlace]]:
+    """:func:`changed_places` at each of ``sizes``, in their order; each frame is shrunk
+    down one pyramid for all of them (at 256 and 320 px from 640, a halving saved)."""
+    ats = [scale(px) for px in sizes]
+    starts, ends = shrink_each(start_bgr, sizes), shrink_each(end_bgr, sizes)
+    return [_read(analysis_frame(starts[at.px]), analysis_frame(ends[at.px]), at) for at in ats]
+
+
+def _read(start: np.ndarray, end: np.ndarray, at: Scale) -> list[ChangedPlace]:
+    """The changed places of START and END already shrunk to ``at.px`` and blurred."""
     start_grey, end_grey = _grey(start), _grey(end)
     level = change_level(start_grey)
     unit = max(1.0, contrast_share(start_grey))  # of the container score
