@@ -320,3 +320,22 @@ def test_a_frozen_stem_stays_put_while_the_blocks_learn(toy, tmp_path):
     after = torch.load(tmp_path / "last.pt", weights_only=False)["model"]
     assert torch.equal(after["patch_embed.0.weight"], start["patch_embed.0.weight"])  # the train loop's rate
     assert not torch.equal(after["blocks.0.attn.qkv.weight"], start["blocks.0.attn.qkv.weight"])
+
+
+def test_the_place_sizes_of_the_command_reach_the_settings_and_bad_ones_are_named(capsys):
+    import argparse
+
+    from mlmd_plugins.vcm import run_train, settings_from_args, setup_train
+
+    parser = argparse.ArgumentParser()
+    setup_train(parser)
+    s = settings_from_args(parser.parse_args(["data", "--out", "o", "--place-scales", "256,320"]))
+    assert s.place_scales == (256, 320)
+    for bad in ("256,8", "256,x", ""):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["data", "--out", "o", "--place-scales", bad])
+        assert "--place-scales" in capsys.readouterr().err
+    # no changes head, nothing to read with: refused before any work
+    args = parser.parse_args(["data", "--out", "o", "--no-changes", "--place-scales", "256"])
+    assert run_train(args) == 2
+    assert "--place-scales" in capsys.readouterr().err
