@@ -44,6 +44,7 @@ def test_bench_reports_accuracy_by_lighting_size_and_latency(weights, tmp_path, 
         assert (
             0.0 <= t["held_for_operator"] <= 1.0 and t["wrong_and_not_held"] <= 1.0 - t["held_for_operator"]
         )
+        assert report["regimes"][regime]["place_scales"] == [192]  # the toy weights' head reads at 192
         sweep = {r["threshold"]: r for r in t["threshold_sweep"]}
         assert sweep[0.6]["held"] == round(t["held_for_operator"] * t["videos"])
         assert sweep[0.6]["wrong_and_not_held"] == round(t["wrong_and_not_held"] * t["videos"])

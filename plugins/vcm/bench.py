@@ -243,6 +243,8 @@ def run_bench(args: argparse.Namespace) -> int:
             entry["weights"] = str(weights)
             entry["weights_sha256"] = sha256(weights)
             entry["temperature"] = clf.loaded.temperature
+            head = clf.loaded.changes
+            entry["place_scales"] = None if head is None else list(head.place_scales)
             entry["test"] = evaluate(clf, test_items, progress=not args.quiet, threshold=args.threshold)
             report["regimes"][r] = entry
             last_classifier = clf
