@@ -8,7 +8,7 @@ regions), or a same-shape demo (2-3 objects into one container) from a simple on
 object). The TimeSformer trained on 40 demos a type confuses exactly those pairs. The
 key-frame finder's shrunk samples (:func:`mlmd.keyframes.demo_motion`, 10 a second,
 shared with DETECT) answer it directly; with START and END read again at a higher
-resolution, for about 7 ms a demo:
+resolution, for about 7 ms a demo (read at 256 and 320 px both, 21: session 17, a slow hour):
 
 - the motion of every sample over the noise floor, the share of the table changed since
   START and still to change before END, each averaged over ``BINS`` uniform segments of the
