@@ -35,7 +35,7 @@ from mlmd_plugins.vcm.train import (
     fit_head,
     train,
 )
-from mlmd_plugins.vcm.video import probe
+from mlmd_plugins.vcm.video import letterbox, probe, sample_indices
 
 from mlmd.components import StageError
 from mlmd.config import ConfigError
@@ -134,6 +134,11 @@ def test_a_trained_file_carries_the_head_and_the_classifier_fuses_it(toy, tmp_pa
     video = val[0].path
     clip, changes = clf.inputs(video)
     assert changes is not None and changes.shape == (feature_count(),)
+    # the clip: the decoded demo's frames nearest each segment's middle, letterboxed, RGB
+    decoded = decode(video)
+    wanted = sample_indices(decoded.frame_count, TINY.frames, ends=TINY.keeps_ends)
+    rgb = [letterbox(decoded.nearest(int(i)), TINY.image_size) for i in wanted]
+    assert np.array_equal(clip, np.stack(rgb))
     fused = clf.probabilities_of(clip, changes)
     assert set(fused) == set(VIDEO_TYPES) and abs(sum(fused.values()) - 1.0) < 1e-6
     assert clf.probabilities(video) == pytest.approx(fused)

@@ -235,11 +235,16 @@ class VcmClassifier(Component):
     def _clip_of(self, decoded: DecodedDemo) -> np.ndarray:
         """The clip from the demo as the core decodes it once for all stages
         (:mod:`mlmd.video`: frames within 50 ms of each segment's middle)."""
+        import cv2
+
         from .video import letterbox, sample_indices
 
         cfg = self._loaded().config
         wanted = sample_indices(decoded.frame_count, cfg.frames, ends=cfg.keeps_ends)
-        return np.stack([letterbox(decoded.nearest(int(i)), cfg.image_size) for i in wanted])
+        # letterboxed, then turned to RGB: the same pixels as the other way round (the
+        # resize is per channel), with the channel swap on a 224 px frame, not a 640 px one
+        frames = (letterbox(decoded.bgr[decoded.nearest_sample(int(i))], cfg.image_size) for i in wanted)
+        return np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames])
 
     def _changes_of(self, decoded: DecodedDemo) -> np.ndarray | None:
         head = self._loaded().changes
