@@ -6,11 +6,12 @@ still moments in between where the arrangement has changed (PAUSE: task 4's posi
 the stops of task 6). The operator's protocol, as the paper's demos show it: start and
 end with the hand out of view; at each demonstrated position let go and hold still.
 
-Finding them needs no model: frames are sampled at a fixed rate whatever the video's
-frame rate (:mod:`mlmd.video` decodes a demo once for all stages), shrunk and blurred,
-and the mean absolute difference between successive samples is the motion. Runs of
-samples below a threshold set from the video's own noise floor are still; a still run
-whose scene differs from the last key frame is a PAUSE.
+Finding them needs no model: frames are sampled about 10 a second whatever the video's
+frame rate (:mod:`mlmd.video` decodes a demo once for all stages), their luma shrunk and
+blurred, and the mean absolute difference between successive samples is the motion. Runs
+of samples below a threshold set from the video's own noise floor, ``MIN_STILL_S`` or
+longer at the demo's true sample rate, are still; a still run whose scene differs from the
+last key frame is a PAUSE.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import cv2
 import numpy as np
 
 from mlmd.model import KeyFrameKind
-from mlmd.video import SAMPLE_FPS, DecodedDemo, decode
+from mlmd.video import DecodedDemo, decode
 
 SMALL = 96  # analysis size in pixels
 MIN_STILL_S = 0.3
@@ -52,12 +53,14 @@ class StillMoment:
     rgb: np.ndarray
 
 
-def _small(bgr: np.ndarray) -> np.ndarray:
-    # Grey first (converting a whole contiguous frame is fast, copying a strided view is
-    # not), then shrunk: 16 ms for a 9 s demo's 88 samples, where striding the colour
-    # frame took 46.
-    small = shrink(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), SMALL)
-    return cv2.GaussianBlur(small.astype(np.float32), (5, 5), 0)
+def _small(luma: np.ndarray, luma_range: tuple[float, float]) -> np.ndarray:
+    """A sample's luma plane shrunk, blurred and put in grey levels 0-255 (video luma runs
+    16-235: scaled on the small frame, where it costs nothing)."""
+    black, white = luma_range
+    small = shrink(luma, SMALL).astype(np.float32)
+    if (black, white) != (0.0, 255.0):
+        small = (small - black) * (255.0 / (white - black))
+    return cv2.GaussianBlur(small, (5, 5), 0)
 
 
 def shrink(image: np.ndarray, size: int) -> np.ndarray:
@@ -117,12 +120,13 @@ class DemoMotion:
     """What the shrunk samples of a demo say about its motion: each sample's change from
     the one before (``motion[0]`` is 0), the stillness threshold set from the video's own
     noise floor, and the samples in the middle of the still moments that show a new
-    arrangement (the PAUSEs)."""
+    arrangement (the PAUSEs); ``sample_fps`` converts sample counts to seconds."""
 
     small: tuple[np.ndarray, ...]
     motion: np.ndarray
     threshold: float
     pauses: tuple[int, ...]
+    sample_fps: float
 
 
 def demo_motion(demo: DecodedDemo) -> DemoMotion:
@@ -143,11 +147,11 @@ _motion_cache: list = []
 
 
 def _motion(demo: DecodedDemo) -> DemoMotion:
-    small = tuple(_small(f) for f in demo.bgr)
+    small = tuple(_small(demo.luma(k), demo.luma_range) for k in range(demo.samples))
     motion = np.array([0.0] + [float(np.mean(np.abs(b - a))) for a, b in itertools.pairwise(small)])
     noise = float(np.percentile(motion[1:], 10)) if len(motion) > 2 else 0.0
     threshold = max(MIN_THRESHOLD, NOISE_FACTOR * noise)
-    min_len = max(2, round(MIN_STILL_S * SAMPLE_FPS))
+    min_len = max(2, round(MIN_STILL_S * demo.sample_fps))
     pauses = []
     last = small[0]
     for start, stop in still_runs(motion, threshold, min_len):
@@ -157,7 +161,7 @@ def _motion(demo: DecodedDemo) -> DemoMotion:
         if changed(small[middle], last) >= CHANGE_FRACTION:
             pauses.append(middle)
             last = small[middle]
-    return DemoMotion(small, motion, threshold, tuple(pauses))
+    return DemoMotion(small, motion, threshold, tuple(pauses), demo.sample_fps)
 
 
 def find_key_frames(video: Path) -> list[StillMoment]:

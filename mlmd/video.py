@@ -1,11 +1,20 @@
-"""Decoding a demo once: the frames every stage reads, sampled at a fixed rate.
+"""Decoding a demo once: the frames every stage reads, sampled at a fixed step.
 
 Decoding is the largest cost of reading a demo (every frame of an mp4v stream must be
 decoded to reach the next, and seeking decodes from the previous key frame), and two
 stages read the same demo: the classifier (a frame per uniform segment) and the key-frame
-finder (the still moments). So the demo is walked once, with ``grab()`` for every frame
-and ``retrieve()`` only for the samples, and the result is kept for the next stage of the
-same job. A sample rate of 10 per second puts every wanted frame within 50 ms of a sample.
+finder (the still moments). So the demo is walked once and the result is kept for the next
+stage of the same job. A sample rate of about 10 per second puts every wanted frame within
+50 ms of a sample; the step is a whole number of frames, so the true rate is the video's
+rate over the step (:attr:`DecodedDemo.sample_fps`: 7.5 a second at 15 fps, 12.5 at 25).
+
+The decoder is FFmpeg's, through PyAV: the same library OpenCV's ``VideoCapture`` decodes
+with, but PyAV hands over the decoded picture's planes. Most samples are read in grey (the
+motion), a few in colour (key frames, the classifier's clip), so grey is the picture's own
+luma plane and only a sample asked for in colour is converted, to exactly the pixels
+``VideoCapture`` returns. Converting every sample, as ``VideoCapture`` must, cost a 640 px
+demo 0.6 ms a sample: more than its decoding.
+
 On a machine of two cores or more the demo is decoded in two halves at once, each by its
 own decoder, and the halves are checked to join exactly (else it is decoded in one pass).
 """
@@ -16,9 +25,11 @@ import functools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import av
 import cv2
 import numpy as np
 
@@ -27,23 +38,67 @@ from mlmd.components import StageError
 SAMPLE_FPS = 10.0
 #: held while a demo is decoded: a second caller waits for it and takes it from the cache
 _decoding = threading.Lock()
+#: 8-bit pixel formats whose first plane is the luma, full range where named ``yuvj``
+_LUMA_FIRST = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "nv21"}
 
 
 @dataclass(frozen=True)
 class DecodedDemo:
-    """The frames of a demo at the sample rate, as the decoder gives them (BGR):
-    ``indices[k]`` is the frame ``bgr[k]``. Stages read a few of them in colour
-    (:meth:`rgb`) and the rest in grey, so the colour order is swapped only where read."""
+    """The samples of a demo, every ``step``-th frame and the last: ``indices[k]`` is the
+    frame of ``pictures[k]`` (decoded pictures, PyAV frames). Stages read them in grey
+    (:meth:`luma`, the picture's own) or in colour (:meth:`bgr`, :meth:`rgb`, converted
+    where asked and kept)."""
 
     path: Path
     fps: float
     frame_count: int
+    step: int
     indices: tuple[int, ...]
-    bgr: tuple[np.ndarray, ...]
+    pictures: tuple[Any, ...]
+    _colour: dict[int, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
+    #: one picture's conversion at a time (a picture's converter is its own)
+    _converting: threading.Lock = field(default_factory=threading.Lock, compare=False, repr=False)
+
+    @property
+    def samples(self) -> int:
+        return len(self.indices)
+
+    @property
+    def sample_fps(self) -> float:
+        """Samples a second: the video's rate over the step (the last sample aside)."""
+        return self.fps / self.step
+
+    def bgr(self, k: int) -> np.ndarray:
+        """Sample ``k`` in BGR, the pixels OpenCV's ``VideoCapture`` gives for that frame
+        (kept: read-only, copy to change it)."""
+        k = range(self.samples)[k]
+        with self._converting:
+            if k not in self._colour:
+                image = self.pictures[k].to_ndarray(format="bgr24")
+                image.flags.writeable = False
+                self._colour[k] = image
+            return self._colour[k]
 
     def rgb(self, k: int) -> np.ndarray:
         """Sample ``k`` in RGB (a new array)."""
-        return cv2.cvtColor(self.bgr[k], cv2.COLOR_BGR2RGB)
+        return cv2.cvtColor(self.bgr(k), cv2.COLOR_BGR2RGB)
+
+    def luma(self, k: int) -> np.ndarray:
+        """Sample ``k``'s luma plane as decoded (uint8, the picture's size; a view): grey
+        levels in :attr:`luma_range`."""
+        picture = self.pictures[k]
+        if picture.format.name not in _LUMA_FIRST:
+            return cv2.cvtColor(self.bgr(k), cv2.COLOR_BGR2GRAY)
+        plane = picture.planes[0]
+        rows = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)
+        return rows[:, : plane.width]
+
+    @property
+    def luma_range(self) -> tuple[float, float]:
+        """The luma levels of black and white: video's 16-235 unless the pictures are full
+        range (``yuvj``, or not YUV and so converted to grey here)."""
+        name = self.pictures[0].format.name
+        return (16.0, 235.0) if name in _LUMA_FIRST and not name.startswith("yuvj") else (0.0, 255.0)
 
     def nearest_sample(self, index: int) -> int:
         """The sample nearest to frame ``index``."""
@@ -84,21 +139,23 @@ MIN_PART_FRAMES = 60
 
 @functools.lru_cache(maxsize=1)
 def _decode(path: Path, stamp: int, sample_fps: float) -> DecodedDemo:
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise StageError(f"{path}: cannot be opened as a video")
-    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0) or 30.0
-    reported = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-    cap.release()
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise StageError(f"{path}: has no video stream")
+            stream = container.streams.video[0]
+            fps = float(stream.average_rate or stream.guessed_rate or 0.0) or 30.0
+            reported = int(stream.frames or 0)
+    except (av.FFmpegError, OSError) as error:
+        raise StageError(f"{path}: cannot be opened as a video ({error})") from None
     step = max(1, round(fps / sample_fps))
-    last = reported - 1  # the scene after the hand has left; the container's count, trusted
     starts = _part_starts(reported, step)
     read = _read_in_parts(path, starts, step, reported) if len(starts) > 1 else None
     if read is None:
-        read = _read(path, 0, None, step, last, None)
-    if len(read.frames) < 2:
+        read = _read(path, 0, None, step)
+    if len(read.pictures) < 2:
         raise StageError(f"{path}: too short to read (fewer than 2 frames decoded)")
-    return DecodedDemo(path, fps, read.end, tuple(read.indices), tuple(read.frames))
+    return DecodedDemo(path, fps, read.end, step, tuple(read.indices), tuple(read.pictures))
 
 
 def _part_starts(reported: int, step: int) -> list[int]:
@@ -111,39 +168,71 @@ def _part_starts(reported: int, step: int) -> list[int]:
 @dataclass
 class _Part:
     indices: list[int]
-    frames: list[np.ndarray]
-    end: int  # the index after the last frame grabbed
-    next_frame: np.ndarray | None = None  # the frame at ``stop``, to check the next part by
+    pictures: list[Any]
+    end: int  # the index after the last frame decoded
+    next_picture: Any = None  # the frame at ``stop``, to check the next part by
 
 
-def _read(path: Path, start: int, stop: int | None, step: int, last: int, threads: int | None) -> _Part:
-    """Frames ``start`` .. ``stop`` (exclusive; None: to the end) of a video, the samples
-    retrieved (BGR); with a ``stop``, also the frame there."""
-    params = [cv2.CAP_PROP_N_THREADS, threads] if threads else []
-    cap = cv2.VideoCapture(str(path), cv2.CAP_ANY, params)
+class _Clock:
+    """A stream's frame index of a decoded picture: its time at the nominal rate (so a part
+    decoded after a seek counts as one pass does), or the count where a picture has none."""
+
+    def __init__(self, stream: Any, fps: float) -> None:
+        self.origin = stream.start_time or 0
+        self.frames_per_tick = float(stream.time_base) * fps
+        self.counted = -1
+
+    def index(self, picture: Any) -> int:
+        self.counted += 1
+        if picture.pts is None:
+            return self.counted
+        return round((picture.pts - self.origin) * self.frames_per_tick)
+
+    def tick_of(self, index: int) -> int:
+        return self.origin + round(index / self.frames_per_tick)
+
+
+def _read(path: Path, start: int, stop: int | None, step: int) -> _Part:
+    """Frames ``start`` .. ``stop`` (exclusive; None: to the end) of a video: the samples
+    (every ``step``-th frame, and to the end also the last), and with a ``stop`` the frame
+    there. A picture that cannot be decoded ends the part, as the end of the file would."""
     part = _Part([], [], start)
-    try:
-        if start and not _seek(cap, start):
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        clock = _Clock(stream, float(stream.average_rate or stream.guessed_rate or 0.0) or 30.0)
+        if start and not _seek(container, stream, clock.tick_of(start)):
             return part
-        while (stop is None or part.end <= stop) and cap.grab():
-            i = part.end
-            wanted = i % step == 0 or i == last
-            if i == stop or wanted:
-                ok, bgr = cap.retrieve()
-                if ok and i == stop:
-                    part.next_frame = bgr
+        last = None  # the latest frame that was not a sample: the demo's last, if it ends here
+        try:
+            for picture in container.decode(stream):
+                i = clock.index(picture)
+                if i < part.end:
+                    continue  # before the part (decoded from the key frame before it) or a repeat
+                if stop is not None and i >= stop:
+                    part.next_picture = picture if i == stop else None
                     break
-                if ok:
+                if i % step == 0:
                     part.indices.append(i)
-                    part.frames.append(bgr)
-            part.end += 1
-    finally:
-        cap.release()
+                    part.pictures.append(picture)
+                    last = None
+                else:
+                    last = (i, picture)
+                part.end = i + 1
+        except av.FFmpegError:
+            pass
+    if stop is None and last is not None:
+        part.indices.append(last[0])
+        part.pictures.append(last[1])
     return part
 
 
-def _seek(cap: cv2.VideoCapture, index: int) -> bool:
-    return bool(cap.set(cv2.CAP_PROP_POS_FRAMES, index))
+def _seek(container: Any, stream: Any, tick: int) -> bool:
+    """Go to the key frame at or before ``tick`` (stream time)."""
+    try:
+        container.seek(tick, stream=stream, backward=True)
+    except av.FFmpegError:
+        return False
+    return True
 
 
 def _read_in_parts(path: Path, starts: list[int], step: int, reported: int) -> _Part | None:
@@ -153,13 +242,19 @@ def _read_in_parts(path: Path, starts: list[int], step: int, reported: int) -> _
     frame after each part is the next part's first, and the last part ends at the
     reported count (a seek that lands a few frames off shifts the count)."""
     stops: list[int | None] = [*starts[1:], None]
-    last = reported - 1
     with ThreadPoolExecutor(len(starts), thread_name_prefix="decode") as pool:
-        parts = list(pool.map(lambda a, b: _read(path, a, b, step, last, 1), starts, stops))
+        parts = list(pool.map(lambda a, b: _read(path, a, b, step), starts, stops))
     if parts[-1].end != reported:
         return None
     for part, after, stop in zip(parts, parts[1:], stops, strict=False):
-        joined = part.end == stop and part.next_frame is not None and after.indices[:1] == [stop]
-        if not joined or not np.array_equal(part.next_frame, after.frames[0]):
+        joined = part.end == stop and part.next_picture is not None and after.indices[:1] == [stop]
+        if not joined or not _same_picture(part.next_picture, after.pictures[0]):
             return None
-    return _Part([i for p in parts for i in p.indices], [f for p in parts for f in p.frames], parts[-1].end)
+    return _Part([i for p in parts for i in p.indices], [f for p in parts for f in p.pictures], parts[-1].end)
+
+
+def _same_picture(a: Any, b: Any) -> bool:
+    """Whether two decoded pictures hold the same pixels (every plane, byte for byte)."""
+    return len(a.planes) == len(b.planes) and all(
+        bytes(x) == bytes(y) for x, y in zip(a.planes, b.planes, strict=True)
+    )

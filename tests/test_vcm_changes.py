@@ -267,9 +267,11 @@ def _samples(moves: list[tuple[int, int]], length: int = 60) -> tuple[np.ndarray
 
 
 def test_each_carry_is_one_time_the_changed_regions_settled():
-    assert settle_events(_samples([(20, 0)])) == 1
-    assert settle_events(_samples([(15, 0), (40, 2)])) == 2
-    assert settle_events(_samples([])) == 0
+    assert settle_events(_samples([(20, 0)]), 10.0) == 1
+    assert settle_events(_samples([(15, 0), (40, 2)]), 10.0) == 2
+    assert settle_events(_samples([]), 10.0) == 0
+    # 25 samples apart: 2.5 s at 10 a second, 0.25 s (one carry's parts) at 100
+    assert settle_events(_samples([(15, 0), (40, 2)]), 100.0) == 1
 
 
 def test_a_long_still_moment_counts_as_a_held_position():
@@ -278,9 +280,12 @@ def test_a_long_still_moment_counts_as_a_held_position():
     motion[0] = 0.0
     motion[30:40] = 0.1  # one second still: a position held
     motion[10:12] = 0.1  # a fifth of a second: a grasp
-    found = DemoMotion(small, motion, 1.0, ())
+    found = DemoMotion(small, motion, 1.0, (), 10.0)
     held_half, held_long, longest = still_features(found)[:3]
     assert held_half * 4 == 1 and held_long * 4 == 1 and longest == pytest.approx(1.0)
+    # the same samples at 15 a second: two thirds of a second, held but not long
+    held_half, held_long, longest = still_features(DemoMotion(small, motion, 1.0, (), 15.0))[:3]
+    assert held_half * 4 == 1 and held_long * 4 == 0 and longest == pytest.approx(10 / 15)
 
 
 def test_a_reading_at_another_size_scales_its_pixel_sizes():
@@ -311,7 +316,7 @@ def test_a_head_reads_start_and_end_at_each_of_its_sizes(toy):
     assert one.shape == (feature_count((192,)),) and two.shape == (feature_count((192, 320)),)
     assert feature_count((192, 320)) == MOTION_FEATURES + STILL_FEATURES + 2 * PLACE_FEATURES
     assert np.array_equal(two[: one.size], one)  # the first size's numbers, then the second's
-    at_320 = place_features(changed_places(decoded.bgr[0], decoded.bgr[-1], 320))
+    at_320 = place_features(changed_places(decoded.bgr(0), decoded.bgr(-1), 320))
     assert np.array_equal(two[one.size :], at_320)
     head = ChangesHead(5, (192, 320))
     assert head.features == two.size and np.array_equal(head.read(decoded), two)

@@ -1,4 +1,5 @@
-"""Decoding a demo once, in parts side by side: the same frames as one pass, or one pass."""
+"""Decoding a demo once, in parts side by side: the same frames as one pass, or one pass;
+colour samples exactly OpenCV's, grey from the decoded luma."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 import mlmd.video as video
+from mlmd.components import StageError
 
 
 def _mp4(path: Path, frames: int, fps: float = 30.0) -> Path:
@@ -26,16 +28,16 @@ def _mp4(path: Path, frames: int, fps: float = 30.0) -> Path:
 
 def _one_pass(path: Path) -> video._Part:
     cap = cv2.VideoCapture(str(path))
-    fps, count = cap.get(cv2.CAP_PROP_FPS), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    fps = cap.get(cv2.CAP_PROP_FPS)
     cap.release()
-    return video._read(path, 0, None, max(1, round(fps / video.SAMPLE_FPS)), count - 1, None)
+    return video._read(path, 0, None, max(1, round(fps / video.SAMPLE_FPS)))
 
 
 def _same(decoded: video.DecodedDemo, reference: video._Part) -> bool:
     return (
         decoded.indices == tuple(reference.indices)
         and decoded.frame_count == reference.end
-        and all(np.array_equal(a, b) for a, b in zip(decoded.bgr, reference.frames, strict=True))
+        and all(video._same_picture(a, b) for a, b in zip(decoded.pictures, reference.pictures, strict=True))
     )
 
 
@@ -74,7 +76,10 @@ def test_a_seek_that_lands_off_is_caught_and_the_demo_decoded_in_one(
         pytest.skip("one core: no parts")
     path = _mp4(tmp_path / "demo.mp4", 200)
     reference = _one_pass(path)
-    monkeypatch.setattr(video, "_seek", lambda cap, index: cap.set(cv2.CAP_PROP_POS_FRAMES, index + 1))
+    real = video._seek
+    # a second later: past the key frame after the part's first frame
+    late = lambda container, stream, tick: real(container, stream, tick + round(1 / stream.time_base))  # noqa: E731
+    monkeypatch.setattr(video, "_seek", late)
     reads.clear()
     assert _same(video.decode(path), reference)
     assert reads[-1] == (0, None)  # the parts did not join: one pass
@@ -97,5 +102,63 @@ def test_samples_are_read_in_rgb_where_a_stage_asks_for_colour(tmp_path: Path) -
     blue = decoded.rgb(0).reshape(-1, 3).mean(axis=0)
     assert blue[2] > 150 and blue[0] < 80  # RGB order: blue last
     assert np.array_equal(decoded.nearest(decoded.indices[-1] + 1), decoded.rgb(len(decoded.indices) - 1))
-    assert np.array_equal(decoded.rgb(0), cv2.cvtColor(decoded.bgr[0], cv2.COLOR_BGR2RGB))
+    assert np.array_equal(decoded.rgb(0), cv2.cvtColor(decoded.bgr(0), cv2.COLOR_BGR2RGB))
     video._decode.cache_clear()
+
+
+def _opencv_frames(path: Path) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        frames.append(bgr)
+    cap.release()
+    return frames
+
+
+def test_colour_samples_are_the_frames_opencv_decodes_and_grey_is_their_luma(tmp_path: Path) -> None:
+    path = _mp4(tmp_path / "demo.mp4", 120)
+    video._decode.cache_clear()
+    decoded = video.decode(path)
+    reference = _opencv_frames(path)
+    assert len(reference) == decoded.frame_count == 120
+    for k, index in enumerate(decoded.indices):
+        assert np.array_equal(decoded.bgr(k), reference[index])
+    assert decoded.bgr(-1) is decoded.bgr(decoded.samples - 1)  # converted once, kept
+    assert not decoded.bgr(0).flags.writeable
+    # the luma plane, in video levels: the grey OpenCV computes from the colour, to rounding
+    black, white = decoded.luma_range
+    assert (black, white) == (16.0, 235.0)
+    grey = (decoded.luma(5).astype(float) - black) * 255 / (white - black)
+    opencv_grey = cv2.cvtColor(reference[decoded.indices[5]], cv2.COLOR_BGR2GRAY)
+    assert decoded.luma(5).shape == opencv_grey.shape
+    assert np.abs(grey - opencv_grey).mean() < 2.0  # unscaled: about 5 levels off
+    assert decoded.sample_fps == 10.0 and decoded.step == 3
+    video._decode.cache_clear()
+
+
+def test_a_full_range_video_reads_its_luma_as_grey(tmp_path: Path) -> None:
+    """Motion-JPEG (webcams record it) decodes to full-range YUV: no level scaling."""
+    path = tmp_path / "demo.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (96, 64))
+    for i in range(40):
+        writer.write(np.full((64, 96, 3), (20 + 5 * i, 120, 200), np.uint8))
+    writer.release()
+    video._decode.cache_clear()
+    decoded = video.decode(path)
+    assert decoded.pictures[0].format.name.startswith("yuvj")
+    assert decoded.luma_range == (0.0, 255.0)
+    grey = cv2.cvtColor(decoded.bgr(3), cv2.COLOR_BGR2GRAY).astype(float)
+    assert np.abs(decoded.luma(3).astype(float) - grey).mean() < 2.0
+    assert decoded.step == 2 and decoded.sample_fps == 7.5  # 15 fps: every other frame
+    video._decode.cache_clear()
+
+
+def test_a_file_that_is_not_a_video_is_named_in_the_error(tmp_path: Path) -> None:
+    path = tmp_path / "demo.mp4"
+    path.write_bytes(b"not a video at all" * 100)
+    video._decode.cache_clear()
+    with pytest.raises(StageError, match=r"demo\.mp4: cannot be opened as a video"):
+        video.decode(path)

@@ -6,9 +6,11 @@ objects were moved, which is what tells a rearrangement (every object to a new s
 two regions of the table changed per object) from a follow-motion demo (one object, two
 regions), or a same-shape demo (2-3 objects into one container) from a simple one (one
 object). The TimeSformer trained on 40 demos a type confuses exactly those pairs. The
-key-frame finder's shrunk samples (:func:`mlmd.keyframes.demo_motion`, 10 a second,
-shared with DETECT) answer it directly; with START and END read again at a higher
-resolution, for about 7 ms a demo (read at 256 and 320 px both, 21: session 17, a slow hour):
+key-frame finder's shrunk samples (:func:`mlmd.keyframes.demo_motion`, about 10 a
+second, shared with DETECT; durations in seconds at the demo's true sample rate, so a
+15 fps demo's 7.5 samples a second read as a 30 fps demo's 10) answer it directly; with
+START and END read again at a higher resolution, for about 7 ms a demo (read at 256 and
+320 px both, 21: session 17, a slow hour):
 
 - the motion of every sample over the noise floor, the share of the table changed since
   START and still to change before END, each averaged over ``BINS`` uniform segments of the
@@ -43,7 +45,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mlmd.keyframes import DemoMotion, change_level, changed, demo_motion, still_runs
-from mlmd.video import SAMPLE_FPS, DecodedDemo
+from mlmd.video import DecodedDemo
 
 from .places import ANALYSIS_PX, PLACE_FEATURES, place_features, places_at, scale
 
@@ -87,7 +89,7 @@ def demo_changes(demo: DecodedDemo, place_scales: Sequence[int] = PLACE_SCALES) 
     """The feature vector (:func:`feature_count` numbers, float32) of one decoded demo, START
     and END read at each of ``place_scales``."""
     found = demo_motion(demo)
-    places = [place_features(p) for p in places_at(demo.bgr[0], demo.bgr[-1], place_scales)]
+    places = [place_features(p) for p in places_at(demo.bgr(0), demo.bgr(-1), place_scales)]
     return np.concatenate([motion_features(found), still_features(found), *places])
 
 
@@ -114,7 +116,7 @@ def still_features(found: DemoMotion) -> np.ndarray:
     first, last = small[0], small[-1]
     level_first, level_last = change_level(first), change_level(last)
     runs = [(a, b) for a, b in still_runs(found.motion, found.threshold, 2) if a > 0 and b < len(small)]
-    lengths = np.array([(b - a) / SAMPLE_FPS for a, b in runs])
+    lengths = np.array([(b - a) / found.sample_fps for a, b in runs])
     held = [int(np.sum(lengths >= s)) for s in HELD_S]
     # regions of a still frame that differ from both START and END: the hand and arm are
     # one, an object at an intermediate place another
@@ -123,10 +125,8 @@ def still_features(found: DemoMotion) -> np.ndarray:
         len(_regions((np.abs(f - first) > level_first) & (np.abs(f - last) > level_last))[1]) >= 2
         for f in middles
     )
-    return np.array(
-        [*(n / 4 for n in held), lengths.max(initial=0.0), apart / 4, min(settle_events(small), 8) / 4],
-        np.float32,
-    )
+    settled = min(settle_events(small, found.sample_fps), 8)
+    return np.array([*(n / 4 for n in held), lengths.max(initial=0.0), apart / 4, settled / 4], np.float32)
 
 
 def _regions(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,9 +136,10 @@ def _regions(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return labels, 1 + np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= MIN_REGION_PX)
 
 
-def settle_events(small: Sequence[np.ndarray]) -> int:
-    """How many separate times (``CARRY_GAP_S`` apart) the regions that differ between the
-    first and last frames took their final state for good: about one a carry."""
+def settle_events(small: Sequence[np.ndarray], sample_fps: float) -> int:
+    """How many separate times (``CARRY_GAP_S`` apart, at ``sample_fps`` samples a second)
+    the regions that differ between the first and last frames took their final state for
+    good: about one a carry."""
     first, last = small[0], small[-1]
     labels, kept = _regions(np.abs(first - last) > change_level(first))
     frames = np.stack(small)
@@ -151,7 +152,7 @@ def settle_events(small: Sequence[np.ndarray]) -> int:
         settled.append(unsettled[-1] + 1 if len(unsettled) else 0)
     if not settled:
         return 0
-    gaps = np.diff(np.sort(settled)) / SAMPLE_FPS
+    gaps = np.diff(np.sort(settled)) / sample_fps
     return 1 + int(np.sum(gaps > CARRY_GAP_S))
 
 

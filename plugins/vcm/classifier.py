@@ -243,7 +243,7 @@ class VcmClassifier(Component):
         wanted = sample_indices(decoded.frame_count, cfg.frames, ends=cfg.keeps_ends)
         # letterboxed, then turned to RGB: the same pixels as the other way round (the
         # resize is per channel), with the channel swap on a 224 px frame, not a 640 px one
-        frames = (letterbox(decoded.bgr[decoded.nearest_sample(int(i))], cfg.image_size) for i in wanted)
+        frames = (letterbox(decoded.bgr(decoded.nearest_sample(int(i))), cfg.image_size) for i in wanted)
         return np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames])
 
     def _changes_of(self, decoded: DecodedDemo) -> np.ndarray | None:
