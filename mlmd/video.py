@@ -4,9 +4,10 @@ Decoding is the largest cost of reading a demo (every frame of an mp4v stream mu
 decoded to reach the next, and seeking decodes from the previous key frame), and two
 stages read the same demo: the classifier (a frame per uniform segment) and the key-frame
 finder (the still moments). So the demo is walked once and the result is kept for the next
-stage of the same job. A sample rate of about 10 per second puts every wanted frame within
-50 ms of a sample; the step is a whole number of frames, so the true rate is the video's
-rate over the step (:attr:`DecodedDemo.sample_fps`: 7.5 a second at 15 fps, 12.5 at 25).
+stage of the same job. The samples are every ``step``-th frame, ``step`` the whole number
+nearest the video's rate over ``SAMPLE_FPS``; so the true rate is the video's rate over the
+step (:attr:`DecodedDemo.sample_fps`: 7.5 a second at 15 fps, 12.5 at 25), and every
+frame lies within 67 ms of a sample.
 
 The decoder is FFmpeg's, through PyAV: the same library OpenCV's ``VideoCapture`` decodes
 with, but PyAV hands over the decoded picture's planes. Most samples are read in grey (the

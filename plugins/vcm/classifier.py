@@ -234,7 +234,7 @@ class VcmClassifier(Component):
 
     def _clip_of(self, decoded: DecodedDemo) -> np.ndarray:
         """The clip from the demo as the core decodes it once for all stages
-        (:mod:`mlmd.video`: frames within 50 ms of each segment's middle)."""
+        (:mod:`mlmd.video`: the samples nearest each segment's middle)."""
         import cv2
 
         from .video import letterbox, sample_indices
