@@ -7,7 +7,7 @@ import json
 
 import pytest
 from mlmd_plugins.vcm import training_items
-from mlmd_plugins.vcm.bench import run_bench, setup_bench, threshold_sweep
+from mlmd_plugins.vcm.bench import by_frame_rate, run_bench, setup_bench, threshold_sweep
 from mlmd_plugins.vcm.model import VcmConfig
 from mlmd_plugins.vcm.toy import write_toy_dataset
 from mlmd_plugins.vcm.train import TrainSettings, train
@@ -45,6 +45,10 @@ def test_bench_reports_accuracy_by_lighting_size_and_latency(weights, tmp_path, 
             0.0 <= t["held_for_operator"] <= 1.0 and t["wrong_and_not_held"] <= 1.0 - t["held_for_operator"]
         )
         assert report["regimes"][regime]["place_scales"] == [192]  # the toy weights' head reads at 192
+        rates = t["by_frame_rate"]
+        assert sum(r["videos"] for r in rates.values()) == t["videos"]
+        right = sum(r["accuracy"] * r["videos"] for r in rates.values())
+        assert right == pytest.approx(t["accuracy"] * t["videos"])
         sweep = {r["threshold"]: r for r in t["threshold_sweep"]}
         assert sweep[0.6]["held"] == round(t["held_for_operator"] * t["videos"])
         assert sweep[0.6]["wrong_and_not_held"] == round(t["wrong_and_not_held"] * t["videos"])
@@ -64,6 +68,12 @@ def test_bench_refuses_to_train_on_its_test_set(tmp_path, capsys):
     args.quiet = True
     assert run_bench(args) == 2
     assert "same dataset" in capsys.readouterr().err
+
+
+def test_accuracy_is_reported_at_each_frame_rate():
+    rates = by_frame_rate([15.0, 30.0, 15.0, 24.0, 30.0], [True, False, False, True, True])
+    assert list(rates) == ["15", "24", "30"]
+    assert rates["15"] == {"videos": 2, "accuracy": 0.5} and rates["24"] == {"videos": 1, "accuracy": 1.0}
 
 
 def test_threshold_sweep_counts_held_and_wrong_unheld_demos():

@@ -16,6 +16,7 @@ import json
 import statistics
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 PAPER = {"parameters": 121.4e6, "flops": 590e9, "latency_ms": [352.2, 643.4], "gpu": "NVIDIA 3060Ti"}
@@ -76,14 +77,16 @@ def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6) -
     from mlmd.model import VIDEO_TYPES
 
     from .train import evaluation
+    from .video import probe
 
-    logits_like, labels, lighting = [], [], []
+    logits_like, labels, lighting, rates = [], [], [], []
     for k, it in enumerate(items):
         probs = classifier.probabilities(it.path)
         # log of the calibrated probabilities: evaluation() re-applies T = 1 to them
         logits_like.append([np.log(max(probs[v], 1e-12)) for v in VIDEO_TYPES])
         labels.append(it.label)
         lighting.append(it.lighting)
+        rates.append(probe(it.path)[1])
         if progress:
             sys.stderr.write(f"\rtest {k + 1}/{len(items)}")
             sys.stderr.flush()
@@ -102,6 +105,7 @@ def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6) -
     conf, pred = probs.max(1), probs.argmax(1)
     sure = conf >= threshold
     right = pred == np.array(labels)
+    res["by_frame_rate"] = by_frame_rate(rates, right)
     res["threshold"] = threshold
     res["held_for_operator"] = float((~sure).mean())
     res["not_held_accuracy"] = float(right[sure].mean()) if sure.any() else None
@@ -109,6 +113,19 @@ def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6) -
     res["threshold_sweep"] = threshold_sweep(conf, right)
     # ECE and NLL here are of the calibrated probabilities (the *_calibrated keys repeat them)
     return res
+
+
+def by_frame_rate(fps: Sequence[float], right: Sequence[bool]) -> dict[str, dict]:
+    """Accuracy at each frame rate of the test videos (``"15"``: videos and accuracy): the
+    classifier is to read a demo alike whatever the rate it was recorded at."""
+    import numpy as np
+
+    fps, ok = np.asarray(fps, dtype=float), np.asarray(right, dtype=bool)
+    out = {}
+    for rate in sorted(set(fps.tolist())):
+        m = fps == rate
+        out[f"{rate:g}"] = {"videos": int(m.sum()), "accuracy": float(ok[m].mean())}
+    return out
 
 
 def threshold_sweep(confidence, right, thresholds=SWEEP) -> list[dict]:
@@ -306,6 +323,13 @@ def format_report(report: dict) -> str:
         lines.append(
             "  recall: " + ", ".join(f"{k} {v:.0%}" for k, v in t["recall"].items() if v is not None)
         )
+        if t.get("by_frame_rate"):
+            lines.append(
+                "  by frame rate: "
+                + ", ".join(
+                    f"{fps} fps {r['accuracy']:.1%} ({r['videos']})" for fps, r in t["by_frame_rate"].items()
+                )
+            )
     if "model" in report:
         m = report["model"]
         lines.append(
