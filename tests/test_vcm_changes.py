@@ -15,6 +15,7 @@ from mlmd_plugins.vcm.changes import (
     ChangesHead,
     binned,
     changed_regions,
+    count_head_flops,
     demo_changes,
     feature_count,
     fit_changes_head,
@@ -351,3 +352,54 @@ def test_a_file_records_the_sizes_its_head_reads_at_and_the_classifier_reads_so(
     torch.save(data, tmp_path / "tiny.pt")
     with pytest.raises(ConfigError, match="place_scales: a place reading's size"):
         load_weights(tmp_path / "tiny.pt")
+
+
+def test_a_head_of_several_members_averages_their_probabilities_and_its_first_is_the_lone_head():
+    rng = np.random.default_rng(2)
+    labels = np.repeat(np.arange(5), 8)
+    features = rng.normal(0.0, 1.0, (40, feature_count())).astype(np.float32)
+    features[np.arange(40), labels] += 2.0
+    lone = fit_changes_head(features, labels, 5, seed=3, steps=50, members=1)
+    three = fit_changes_head(features, labels, 5, seed=3, steps=50, members=3)
+    assert lone.members == 1 and three.members == 3
+    for a, b in zip(lone.nets[0].parameters(), three.nets[0].parameters(), strict=True):
+        assert torch.equal(a, b)  # member i is the head fitted from seed + i
+    assert not torch.equal(three.nets[0][0].weight, three.nets[1][0].weight)
+    x = torch.from_numpy(features[:4])
+    with torch.inference_mode():
+        z = (x - three.mean) / three.std
+        mean_p = torch.stack([torch.softmax(net(z), 1) for net in three.nets]).mean(0)
+        assert torch.allclose(torch.exp(three(x)), mean_p, atol=1e-6)
+    assert count_head_flops(three) > 2 * count_head_flops(lone)
+    with pytest.raises(ValueError, match="at least one member"):
+        ChangesHead(5, members=0)
+
+
+def test_a_file_records_its_head_members_and_a_one_mlp_file_from_before_loads(toy, tmp_path):
+    tr, val = training_items(toy, None, 0.2, 0)
+    settings = TrainSettings(model=TINY, epochs=1, head_members=2)
+    metrics = train(tr, val, settings, tmp_path / "run", progress=False, log=lambda s: None)
+    data = torch.load(tmp_path / "run" / "vcm.pt", weights_only=True)
+    assert data["changes"]["members"] == 2 == metrics["changes_head"]["members"]
+    assert load_weights(tmp_path / "run" / "vcm.pt").changes.members == 2
+    # a file from before session 18: one MLP, saved under the name "net", no member count
+    train(
+        tr,
+        val,
+        TrainSettings(model=TINY, epochs=1, head_members=1),
+        tmp_path / "one",
+        progress=False,
+        log=lambda s: None,
+    )
+    one = torch.load(tmp_path / "one" / "vcm.pt", weights_only=True)
+    head = load_weights(tmp_path / "one" / "vcm.pt").changes
+    del one["changes"]["members"]
+    one["changes"]["state_dict"] = {
+        k.replace("nets.0.", "net.", 1): v for k, v in one["changes"]["state_dict"].items()
+    }
+    torch.save(one, tmp_path / "old.pt")
+    old = load_weights(tmp_path / "old.pt").changes
+    assert old.members == 1
+    x = torch.from_numpy(video_changes(val[0].path))[None]
+    with torch.inference_mode():
+        assert torch.equal(old(x), head(x))

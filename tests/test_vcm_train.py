@@ -339,3 +339,23 @@ def test_the_place_sizes_of_the_command_reach_the_settings_and_bad_ones_are_name
     args = parser.parse_args(["data", "--out", "o", "--no-changes", "--place-scales", "256"])
     assert run_train(args) == 2
     assert "--place-scales" in capsys.readouterr().err
+
+
+def test_the_head_members_of_the_command_reach_the_settings_and_bad_ones_are_named(capsys):
+    import argparse
+
+    from mlmd_plugins.vcm import run_train, settings_from_args, setup_train
+    from mlmd_plugins.vcm.changes import MEMBERS
+
+    parser = argparse.ArgumentParser()
+    setup_train(parser)
+    assert settings_from_args(parser.parse_args(["data", "--out", "o"])).head_members == MEMBERS
+    s = settings_from_args(parser.parse_args(["data", "--out", "o", "--head-members", "3"]))
+    assert s.head_members == 3
+    for bad in ("0", "-2", "x"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["data", "--out", "o", "--head-members", bad])
+        assert "--head-members" in capsys.readouterr().err
+    args = parser.parse_args(["data", "--out", "o", "--pretrain", "--head-members", "3"])
+    assert run_train(args) == 2
+    assert "--head-members" in capsys.readouterr().err

@@ -126,6 +126,13 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
         "at 10 demos a type 256,320 classified 2 points more test demos right, session 17)",
     )
     parser.add_argument(
+        "--head-members",
+        type=positive_int,
+        default=None,
+        help="how many MLPs the changes head averages, each from its own seed (default 5; "
+        "five classified 0.4-0.6 points more test demos right than one, session 18)",
+    )
+    parser.add_argument(
         "--base",
         type=Path,
         default=None,
@@ -172,7 +179,25 @@ def settings_from_args(args: argparse.Namespace, num_classes: int = 5):
         init=str(args.init) if args.init else "",
         changes=not args.no_changes and not args.pretrain,
         place_scales=_place_scales(args),
+        head_members=_head_members(args),
     )
+
+
+def positive_int(text: str) -> int:
+    """A whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number of at least 1")
+    return value
+
+
+def _head_members(args: argparse.Namespace) -> int:
+    from .changes import MEMBERS
+
+    return args.head_members or MEMBERS
 
 
 def place_scales_arg(text: str) -> tuple[int, ...]:
@@ -213,8 +238,9 @@ def run_train(args: argparse.Namespace) -> int:
     heads = None
     try:
         command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:] if a != "--finish")
-        if args.place_scales and (args.pretrain or args.no_changes):
-            raise ValueError("--place-scales sets how the changes head reads; there is none to read with")
+        for flag, given in (("--place-scales", args.place_scales), ("--head-members", args.head_members)):
+            if given and (args.pretrain or args.no_changes):
+                raise ValueError(f"{flag} sets the changes head: --pretrain and --no-changes fit none")
         if args.base is not None:
             if args.pretrain or args.no_changes:
                 raise ValueError("--base adds a changes head; it cannot go with --pretrain or --no-changes")
@@ -232,6 +258,7 @@ def run_train(args: argparse.Namespace) -> int:
                 command,
                 not args.quiet,
                 _place_scales(args),
+                _head_members(args),
             )
             return _said(metrics, tr, val, args.out)
         if args.pretrain:

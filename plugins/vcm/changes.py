@@ -35,6 +35,7 @@ times the network), or averaged where there are too few of them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -66,6 +67,10 @@ MOTION_FEATURES = 3 * BINS + (MAX_REGIONS + 1) + 2
 #: the weights files from before session 17 read them at ANALYSIS_PX alone
 PLACE_SCALES = (ANALYSIS_PX,)
 HIDDEN = 64
+#: how many heads a head is, each fitted from its own seed, their probabilities averaged:
+#: five told 0.4 points more of 300 test demos apart than one (session 18, 10 a type),
+#: the seed's luck averaged out
+MEMBERS = 5
 #: the head's label smoothing where a fitted pool weighs it (see :func:`.train.fit_head`)
 LABEL_SMOOTHING = 0.1
 
@@ -185,8 +190,9 @@ def changed_regions(a: np.ndarray, b: np.ndarray) -> int:
 
 
 class ChangesHead(nn.Module):
-    """Video-type logits from a demo's change features, START and END read at
-    ``place_scales`` (what :meth:`read` computes)."""
+    """Video-type log-probabilities from a demo's change features, START and END read at
+    ``place_scales`` (what :meth:`read` computes): the average of ``members`` small MLPs'
+    probabilities, each fitted from its own seed."""
 
     def __init__(
         self,
@@ -194,13 +200,20 @@ class ChangesHead(nn.Module):
         place_scales: Sequence[int] = PLACE_SCALES,
         mean: np.ndarray | None = None,
         std: np.ndarray | None = None,
+        members: int = 1,
     ) -> None:
         super().__init__()
+        if members < 1:
+            raise ValueError(f"a changes head needs at least one member, not {members}")
         self.place_scales = checked_scales(place_scales)
         n = self.features
         self.register_buffer("mean", torch.zeros(n) if mean is None else torch.as_tensor(mean).float())
         self.register_buffer("std", torch.ones(n) if std is None else torch.as_tensor(std).float())
-        self.net = nn.Sequential(nn.Linear(n, HIDDEN), nn.GELU(), nn.Dropout(0.2), nn.Linear(HIDDEN, classes))
+        self.nets = nn.ModuleList(member_net(n, classes) for _ in range(members))
+
+    @property
+    def members(self) -> int:
+        return len(self.nets)
 
     @property
     def features(self) -> int:
@@ -212,7 +225,16 @@ class ChangesHead(nn.Module):
         return demo_changes(demo, self.place_scales)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return self.net((features - self.mean) / self.std)
+        x = (features - self.mean) / self.std
+        if self.members == 1:
+            return self.nets[0](x)
+        log_p = torch.stack([F.log_softmax(net(x), dim=-1) for net in self.nets])
+        return torch.logsumexp(log_p, dim=0) - math.log(self.members)
+
+
+def member_net(features: int, classes: int) -> nn.Module:
+    """One member of a :class:`ChangesHead`: a one-hidden-layer MLP."""
+    return nn.Sequential(nn.Linear(features, HIDDEN), nn.GELU(), nn.Dropout(0.2), nn.Linear(HIDDEN, classes))
 
 
 def fit_changes_head(
@@ -223,9 +245,11 @@ def fit_changes_head(
     steps: int = 600,
     label_smoothing: float = LABEL_SMOOTHING,
     place_scales: Sequence[int] = PLACE_SCALES,
+    members: int = MEMBERS,
 ) -> ChangesHead:
-    """Train a head on (N, :func:`feature_count`) features read at ``place_scales``, full
-    batch (a few seconds for 200 demos).
+    """Train a head of ``members`` MLPs on (N, :func:`feature_count`) features read at
+    ``place_scales``, full batch (a few seconds each for 200 demos); member ``i`` from seed
+    ``seed + i`` (so a one-member head is the head fitted from ``seed``).
 
     ``label_smoothing`` caps how sure the head can be; see :func:`.train.fit_head` for
     when it is 0."""
@@ -236,19 +260,23 @@ def fit_changes_head(
             f"for START and END read at {tuple(place_scales)} px"
         )
     y = torch.as_tensor(np.asarray(labels, np.int64))
-    torch.manual_seed(seed)
     std = x.std(0)
     # a feature the training demos never varied (a region count none of them had) is
     # not scaled up: standardised by its ~0 spread, a demo that has it read as certain
     std = torch.where(std > 1e-6, std + 1e-3, torch.ones_like(std))
-    head = ChangesHead(classes, place_scales, x.mean(0).numpy(), std.numpy())
-    # weight decay 0.1: a head fitted on 40 demos (10 a type) generalised better than at 0.01
-    opt = torch.optim.AdamW(head.parameters(), lr=1e-2, weight_decay=0.1)
-    head.train()
-    for _ in range(steps):
-        opt.zero_grad()
-        F.cross_entropy(head(x), y, label_smoothing=label_smoothing).backward()
-        opt.step()
+    head = ChangesHead(classes, place_scales, x.mean(0).numpy(), std.numpy(), members)
+    z = (x - head.mean) / head.std
+    for i in range(members):
+        torch.manual_seed(seed + i)
+        net = member_net(z.shape[1], classes)
+        # weight decay 0.1: a head fitted on 40 demos (10 a type) generalised better than at 0.01
+        opt = torch.optim.AdamW(net.parameters(), lr=1e-2, weight_decay=0.1)
+        net.train()
+        for _ in range(steps):
+            opt.zero_grad()
+            F.cross_entropy(net(z), y, label_smoothing=label_smoothing).backward()
+            opt.step()
+        head.nets[i] = net
     return head.eval()
 
 
@@ -262,9 +290,11 @@ def fused_logits(
 
 def count_head_flops(head: ChangesHead) -> int:
     """The head's FLOPs, a multiply-add counted as two as :func:`.model.count_flops` does
-    (standardising, the hidden layer and its GELU, the output layer)."""
-    n, classes = head.features, head.net[-1].out_features
-    return 2 * n + 2 * n * HIDDEN + 8 * HIDDEN + 2 * HIDDEN * classes
+    (standardising; each member's hidden layer, its GELU and output layer; the average)."""
+    n, classes = head.features, head.nets[0][-1].out_features
+    member = 2 * n * HIDDEN + 8 * HIDDEN + 2 * HIDDEN * classes
+    average = 0 if head.members == 1 else 4 * head.members * classes
+    return 2 * n + head.members * member + average
 
 
 def video_changes(video: Path, place_scales: Sequence[int] = PLACE_SCALES) -> np.ndarray:

@@ -147,8 +147,12 @@ def _changes_head(path: Path, saved: dict, classes: int) -> tuple[ChangesHead, t
             f"computes {feature_count(scales)} at {scales} px: fit a new head beside its network "
             f"with 'mlmd train vcm DATA --base {path} ...' (its manifest names the data and the split)",
         )
-    head = ChangesHead(classes, scales)
-    head.load_state_dict(saved["state_dict"])
+    members = int(saved.get("members", 1))
+    state = saved["state_dict"]
+    if "members" not in saved:  # a one-MLP head from before session 18: its keys name no member
+        state = {k.replace("net.", "nets.0.", 1) if k.startswith("net.") else k: v for k, v in state.items()}
+    head = ChangesHead(classes, scales, members=members)
+    head.load_state_dict(state)
     head.eval()
     a, b = saved["pool_weights"]
     return head, (float(a), float(b))

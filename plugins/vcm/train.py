@@ -38,6 +38,7 @@ from mlmd.model import VIDEO_TYPES
 from .calibration import expected_calibration_error, fit_pool_weights, fit_temperature
 from .changes import (
     LABEL_SMOOTHING,
+    MEMBERS,
     PLACE_SCALES,
     ChangesHead,
     count_head_flops,
@@ -121,6 +122,8 @@ class TrainSettings:
     changes: bool = True
     #: the sizes (px) the changes head reads START and END at (:mod:`.places`)
     place_scales: tuple[int, ...] = PLACE_SCALES
+    #: how many MLPs the changes head averages (:data:`.changes.MEMBERS`)
+    head_members: int = MEMBERS
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -425,7 +428,7 @@ def train(
             )
     metrics["temperature"] = temperature
     head, val_changes = (
-        fit_head(train_items, val_items, settings.seed, bar, settings.place_scales)
+        fit_head(train_items, val_items, settings.seed, bar, settings.place_scales, settings.head_members)
         if settings.changes
         else (None, None)
     )
@@ -440,6 +443,7 @@ def fit_head(
     seed: int,
     bar: Bar,
     place_scales: Sequence[int] = PLACE_SCALES,
+    members: int = MEMBERS,
 ) -> tuple[ChangesHead, np.ndarray]:
     """The demo's changes head, and the validation videos' features (each video is decoded
     once: they serve the fit or the pool, and the validation).
@@ -464,6 +468,7 @@ def fit_head(
         seed,
         label_smoothing=head_smoothing(val_items),
         place_scales=place_scales,
+        members=members,
     )
     return head, val_features
 
@@ -519,6 +524,7 @@ def _export_classifier(
             "flops": count_head_flops(head),
             "features": head.features,
             "place_scales": list(head.place_scales),
+            "members": head.members,
             "pool_weights": list(pool_weights),
             "fitted_on": "training videos" if pool_is_fitted(val_items) else "training and validation videos",
             "label_smoothing": head_smoothing(val_items),
@@ -544,11 +550,12 @@ def add_changes_head(
     command: str = "",
     progress: bool = True,
     place_scales: Sequence[int] = PLACE_SCALES,
+    head_members: int = MEMBERS,
 ) -> dict:
     """A trained classifier file (``base``, e.g. a shipped ``vcm.pt``) with a changes head
     fitted beside its network, which is kept as it is: ``out/vcm.pt`` and its metrics. A
     head the base has already is replaced; the new one reads START and END at
-    ``place_scales``.
+    ``place_scales`` and averages ``head_members`` MLPs.
 
     ``train_items`` should be what the base network was trained on and ``val_items`` what
     it was not (its run's split: the same data, seed and fraction), since the fused output
@@ -568,6 +575,7 @@ def add_changes_head(
         seed=seed,
         threads=threads,
         place_scales=tuple(place_scales),
+        head_members=head_members,
     )
     val_clips = Clips(val_items, loaded.config, Path(cache_dir) if cache_dir else out / "cache")
     logits = predict_logits(loaded.model, val_clips, settings) if len(val_clips) else None
@@ -580,6 +588,7 @@ def add_changes_head(
             "seed": seed,
             "threads": threads,
             "place_scales": list(place_scales),
+            "head_members": head_members,
             "model": loaded.config.to_dict(),
         },
         "data": _data_summary(train_items, val_items),
@@ -592,7 +601,7 @@ def add_changes_head(
         metrics[key] = base_manifest.get(key)
     if "pretraining" in base_manifest:
         metrics["init"] = base_manifest["pretraining"]
-    head, val_changes = fit_head(train_items, val_items, seed, bar, place_scales)
+    head, val_changes = fit_head(train_items, val_items, seed, bar, place_scales, head_members)
     return _export_classifier(
         loaded.model, settings, loaded.temperature, head, val_items, logits, out, metrics, val_changes
     )
@@ -683,6 +692,7 @@ def export(
             "state_dict": head.state_dict(),
             "features": head.features,
             "place_scales": list(head.place_scales),
+            "members": head.members,
             "pool_weights": list(pool_weights),
         }
     torch.save(
