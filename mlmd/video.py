@@ -145,7 +145,7 @@ def _decode(path: Path, stamp: int, sample_fps: float) -> DecodedDemo:
             if not container.streams.video:
                 raise StageError(f"{path}: has no video stream")
             stream = container.streams.video[0]
-            fps = float(stream.average_rate or stream.guessed_rate or 0.0) or 30.0
+            fps = _rate(stream)
             reported = int(stream.frames or 0)
     except (av.FFmpegError, OSError) as error:
         raise StageError(f"{path}: cannot be opened as a video ({error})") from None
@@ -157,6 +157,11 @@ def _decode(path: Path, stamp: int, sample_fps: float) -> DecodedDemo:
     if len(read.pictures) < 2:
         raise StageError(f"{path}: too short to read (fewer than 2 frames decoded)")
     return DecodedDemo(path, fps, read.end, step, tuple(read.indices), tuple(read.pictures))
+
+
+def _rate(stream: Any) -> float:
+    """A video stream's frame rate as its container gives it (30 where it gives none)."""
+    return float(stream.average_rate or stream.guessed_rate or 0.0) or 30.0
 
 
 def _part_starts(reported: int, step: int) -> list[int]:
@@ -178,14 +183,14 @@ class _Clock:
     """A stream's frame index of a decoded picture: its time at the nominal rate (so a part
     decoded after a seek counts as one pass does), or the count where a picture has none."""
 
-    def __init__(self, stream: Any, fps: float) -> None:
+    def __init__(self, stream: Any) -> None:
         self.origin = stream.start_time or 0
-        self.frames_per_tick = float(stream.time_base) * fps
+        self.frames_per_tick = float(stream.time_base or 0.0) * _rate(stream)
         self.counted = -1
 
     def index(self, picture: Any) -> int:
         self.counted += 1
-        if picture.pts is None:
+        if picture.pts is None or not self.frames_per_tick:
             return self.counted
         return round((picture.pts - self.origin) * self.frames_per_tick)
 
@@ -198,10 +203,14 @@ def _read(path: Path, start: int, stop: int | None, step: int) -> _Part:
     (every ``step``-th frame, and to the end also the last), and with a ``stop`` the frame
     there. A picture that cannot be decoded ends the part, as the end of the file would."""
     part = _Part([], [], start)
-    with av.open(str(path)) as container:
+    try:
+        container = av.open(str(path))
+    except (av.FFmpegError, OSError):
+        return part  # opened a moment ago: what could be read of it is nothing now
+    with container:
         stream = container.streams.video[0]
-        clock = _Clock(stream, float(stream.average_rate or stream.guessed_rate or 0.0) or 30.0)
-        if start and not _seek(container, stream, clock.tick_of(start)):
+        clock = _Clock(stream)
+        if start and not (clock.frames_per_tick and _seek(container, stream, clock.tick_of(start))):
             return part
         last = None  # the latest frame that was not a sample: the demo's last, if it ends here
         try:
