@@ -322,40 +322,36 @@ def test_a_frozen_stem_stays_put_while_the_blocks_learn(toy, tmp_path):
     assert not torch.equal(after["blocks.0.attn.qkv.weight"], start["blocks.0.attn.qkv.weight"])
 
 
-def test_the_place_sizes_of_the_command_reach_the_settings_and_bad_ones_are_named(capsys):
+def _head_flag_is_read_and_checked(capsys, flag, good, bad_values, conflict, read):
+    """``flag good`` reaches the settings as ``read`` gives it, each of ``bad_values`` is
+    refused naming the flag, and with ``conflict`` (no head) the run is refused before any work."""
     import argparse
 
     from mlmd_plugins.vcm import run_train, settings_from_args, setup_train
 
     parser = argparse.ArgumentParser()
     setup_train(parser)
-    s = settings_from_args(parser.parse_args(["data", "--out", "o", "--place-scales", "256,320"]))
-    assert s.place_scales == (256, 320)
-    for bad in ("256,8", "256,x", ""):
+    settings = settings_from_args(parser.parse_args(["data", "--out", "o", flag, good]))
+    for bad in bad_values:
         with pytest.raises(SystemExit):
-            parser.parse_args(["data", "--out", "o", "--place-scales", bad])
-        assert "--place-scales" in capsys.readouterr().err
-    # no changes head, nothing to read with: refused before any work
-    args = parser.parse_args(["data", "--out", "o", "--no-changes", "--place-scales", "256"])
-    assert run_train(args) == 2
-    assert "--place-scales" in capsys.readouterr().err
+            parser.parse_args(["data", "--out", "o", flag, bad])
+        assert flag in capsys.readouterr().err
+    assert run_train(parser.parse_args(["data", "--out", "o", conflict, flag, good])) == 2
+    assert flag in capsys.readouterr().err
+    return read(settings), settings_from_args(parser.parse_args(["data", "--out", "o"]))
+
+
+def test_the_place_sizes_of_the_command_reach_the_settings_and_bad_ones_are_named(capsys):
+    read, default = _head_flag_is_read_and_checked(
+        capsys, "--place-scales", "256,320", ("256,8", "256,x", ""), "--no-changes", lambda s: s.place_scales
+    )
+    assert read == (256, 320) and default.place_scales == (192,)
 
 
 def test_the_head_members_of_the_command_reach_the_settings_and_bad_ones_are_named(capsys):
-    import argparse
-
-    from mlmd_plugins.vcm import run_train, settings_from_args, setup_train
     from mlmd_plugins.vcm.changes import MEMBERS
 
-    parser = argparse.ArgumentParser()
-    setup_train(parser)
-    assert settings_from_args(parser.parse_args(["data", "--out", "o"])).head_members == MEMBERS
-    s = settings_from_args(parser.parse_args(["data", "--out", "o", "--head-members", "3"]))
-    assert s.head_members == 3
-    for bad in ("0", "-2", "x"):
-        with pytest.raises(SystemExit):
-            parser.parse_args(["data", "--out", "o", "--head-members", bad])
-        assert "--head-members" in capsys.readouterr().err
-    args = parser.parse_args(["data", "--out", "o", "--pretrain", "--head-members", "3"])
-    assert run_train(args) == 2
-    assert "--head-members" in capsys.readouterr().err
+    read, default = _head_flag_is_read_and_checked(
+        capsys, "--head-members", "3", ("0", "-2", "x"), "--pretrain", lambda s: s.head_members
+    )
+    assert read == 3 and default.head_members == MEMBERS
