@@ -130,7 +130,7 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
         type=positive_int,
         default=None,
         help="how many MLPs the changes head averages, each from its own seed (default 5; "
-        "five classified 0.4-0.6 points more test demos right than one, session 18)",
+        "at 10 demos a type five were 0.1-0.6 points more accurate than one, session 18)",
     )
     parser.add_argument(
         "--base",

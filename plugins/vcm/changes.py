@@ -67,9 +67,9 @@ MOTION_FEATURES = 3 * BINS + (MAX_REGIONS + 1) + 2
 #: the weights files from before session 17 read them at ANALYSIS_PX alone
 PLACE_SCALES = (ANALYSIS_PX,)
 HIDDEN = 64
-#: how many heads a head is, each fitted from its own seed, their probabilities averaged:
-#: five told 0.4 points more of 300 test demos apart than one (session 18, 10 a type),
-#: the seed's luck averaged out
+#: how many MLPs a head is, each fitted from its own seed, their probabilities averaged. At
+#: 10 a type, five: 97.8 / 97.2 / 96.2% on three 200-300 demo sets, one: 97.2 / 97.1 / 95.8%
+#: over 10 seeds (session 18): mostly the seed's luck averaged out
 MEMBERS = 5
 #: the head's label smoothing where a fitted pool weighs it (see :func:`.train.fit_head`)
 LABEL_SMOOTHING = 0.1
