@@ -110,6 +110,64 @@ def test_a_simulated_run_is_judged_by_the_ground_truth(job: Path) -> None:
     assert verdicts == {"GroundedPredictor": True, "VimaOneShot": False}
 
 
+def test_a_placement_is_judged_where_the_true_part_lands_not_the_detected_one(job: Path) -> None:
+    """The simulation moves the detected part: in the true world the cup holds the true
+    part, which lands off the simulated place by its detection error, turned with it; the
+    container stays where it truly is."""
+    import dataclasses
+    import math
+
+    from mlmd_plugins.drake.backend import DrakeSimBackend
+    from mlmd_plugins.drake.planner import DrakePlanner
+    from mlmd_plugins.predictors.grounded import GroundedPredictor
+    from mlmd_plugins.synthetic.truth import placement_error
+    from mlmd_plugins.tasks.templates import SimpleManipulation
+
+    truth, exact, observed = _inputs(job)
+    errors = {"dragged": (0.002, 0.0), "base": (0.0, -0.003)}  # detected off by these (m)
+    scene = dataclasses.replace(
+        exact,
+        objects=tuple(
+            dataclasses.replace(
+                o,
+                position=(
+                    o.position[0] + errors[o.category.value][0],
+                    o.position[1] + errors[o.category.value][1],
+                    o.position[2],
+                ),
+            )
+            for o in exact.objects
+        ),
+    )
+    prompt = SimpleManipulation().fill(observed, scene, JobRequest("j", job))
+    actions = GroundedPredictor(ComponentContext(CELL, {}, Path("."), "p")).predict(prompt, scene, observed)
+    planner = DrakePlanner(ComponentContext(CELL, {}, Path("/tmp/unused"), "drake"))
+    report = DrakeSimBackend(ComponentContext(CELL, {}, Path("/tmp/unused"), "drake_sim")).execute(
+        planner.plan(actions, scene), scene
+    )
+    final, releases = bench.outcome_in_truth(truth, scene, report)
+    ids = bench.match_detections(truth, scene)
+    (step,) = actions.steps
+    part, box = step.object_index, next(i for i, o in enumerate(scene.objects) if o.class_name in step.target)
+    # the container, untouched, is where it truly is
+    assert final[ids[box]][:2] == pytest.approx(truth.current_scene.by_id(ids[box]).position[:2], abs=1e-9)
+    # the part: the simulated place plus its detection error, turned as the part turned
+    sim = report.final_poses[part]
+    turn = sim.yaw() - scene.objects[part].yaw
+    ex, ey = (-e for e in errors["dragged"])  # true less detected
+    expected = (
+        sim.position[0] + math.cos(turn) * ex - math.sin(turn) * ey,
+        sim.position[1] + math.sin(turn) * ex + math.cos(turn) * ey,
+    )
+    assert final[ids[part]][:2] == pytest.approx(expected, abs=1e-9)
+    assert releases == [(ids[part], final[ids[part]])]
+    # the EID is the two errors' gap, where the simulation's own frame would give 0
+    tx, ty = truth.current_scene.by_id(ids[box]).position[:2]
+    assert math.dist(sim.position[:2], scene.objects[box].position[:2]) < 1e-6
+    eid = placement_error(truth, final)
+    assert eid == pytest.approx(math.dist(expected, (tx, ty)), abs=1e-9) and eid > 0.001
+
+
 def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     shutil.copytree(job, out / "jobs" / "bright" / "task1" / "seed0000")  # the cache is reused

@@ -427,18 +427,28 @@ def match_detections(truth, scene) -> dict[int, int]:
 
 
 def outcome_in_truth(truth, scene, report) -> tuple[dict, list]:
-    """The simulation's final poses and its put-downs in order, by truth id: (x, y, yaw)."""
+    """Where each matched object ends in the synthetic world and where the robot put objects
+    down, in order, by truth id: (x, y, yaw).
+
+    The simulation is built from the detections, so it moves each object as detected: a
+    container stays at its detected place, a part lands where the cup would put the
+    detected part. In the true world the robot's motion is the same but the cup holds the
+    true part, whose centre is off the detected one by the detection error: it lands off
+    the simulated place by that error, turned as the part turned. Judged in the simulation's
+    own frame, every placement would be as exact as the planner and the EID blind to the
+    detector. An object the robot did not touch ends where it truly is."""
     ids = match_detections(truth, scene)
 
-    def xyyaw(pose):
-        return (pose.position[0], pose.position[1], pose.yaw())
+    def in_truth(i: int, pose) -> tuple[float, float, float]:
+        detected, true = scene.objects[i], truth.current_scene.by_id(ids[i])
+        turn = pose.yaw() - detected.yaw
+        ex, ey = true.position[0] - detected.position[0], true.position[1] - detected.position[1]
+        c, s = math.cos(turn), math.sin(turn)
+        return (pose.position[0] + c * ex - s * ey, pose.position[1] + s * ex + c * ey, true.yaw + turn)
 
-    final = {ids[i]: xyyaw(p) for i, p in report.final_poses.items() if i in ids}
-    releases = [(ids[i], xyyaw(p)) for i, p in report.releases if i in ids]
+    final = {ids[i]: in_truth(i, p) for i, p in report.final_poses.items() if i in ids}
+    releases = [(ids[i], in_truth(i, p)) for i, p in report.releases if i in ids]
     return final, releases
-
-
-# --------------------------------------------------------------------------- the run
 
 
 def run(args: argparse.Namespace) -> int:
