@@ -44,7 +44,9 @@ def write_markdown(
         "",
         f"{meta['jobs_per_task_and_lighting']} jobs per task and lighting (seeds from {meta['first_seed']}), "
         f"each a full pipeline from a synthetic demo video and RGB-D scene to execution in drake_sim; "
-        "success judged by the synthetic ground truth. Wall time "
+        "success and EID judged by the synthetic ground truth, where the true parts land (the "
+        "simulated place off by each part's detection error) against where the containers truly are. "
+        "Wall time "
         f"{meta['wall_s']} s. Command: `{meta['command']}`."
         + (f" Machine: {_machine(meta['machine'])}." if meta.get("machine") else ""),
         "",
