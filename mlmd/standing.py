@@ -34,6 +34,20 @@ def surface_under(x: float, y: float, objects: Sequence[DetectedObject], table_z
     return table_z
 
 
+def support_under(x: float, y: float, objects: Sequence[DetectedObject], table_z: float) -> float:
+    """The z a part let go over (x, y) comes to rest on: the highest of the top faces of the
+    dragged objects whose outlines cover the point (a stack), the floor of a container
+    under it, and the table. ``objects`` should not hold the part itself."""
+    z = surface_under(x, y, objects, table_z)
+    for o in objects:
+        shape = shape_of(o.class_name)
+        if shape.container:
+            continue
+        if point_in_polygon((x, y), shape.placed(o.position[0], o.position[1], o.yaw)):
+            z = max(z, o.position[2])
+    return z
+
+
 def standing_heights(scene: DetectedScene, table_z: float) -> tuple[float, ...]:
     """Each object's own height, by index: a dragged object's from its top face down to
     what it stands on; a container's, the catalogue's. Where the two disagree by more than

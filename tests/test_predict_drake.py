@@ -43,3 +43,27 @@ def test_planned_and_simulated_the_goal_is_reached(cell_parts, task: int, seed: 
     for step in actions.steps[-1:]:
         final = report.final_poses[step.object_index].position
         assert math.dist(final[:2], step.place.position[:2]) < 0.003
+
+
+@pytest.mark.parametrize(("mode", "seed"), [("kinematic", 4), ("dynamic", 2)])
+def test_a_stack_is_planned_clear_and_stands_where_it_was_put(cell_parts, mode: str, seed: int) -> None:
+    from mlmd_plugins.drake.backend import DrakeSimBackend
+
+    from mlmd.shapes import shape_of
+
+    planner, _ = cell_parts
+    backend = DrakeSimBackend(ComponentContext(CELL, {"mode": mode}, Path("/tmp/unused"), "drake_sim"))
+    case = make_case(5, seed, True)
+    actions = grounded().predict(case.prompt, case.scene, case.observed)
+    box = next(o for o in case.scene.objects if o.class_name in actions.steps[0].target)
+    plan = planner.plan(actions, case.scene)
+    assert check_plan(plan, CELL) == []
+    report = backend.execute(plan, case.scene)
+    assert report.completed, report.detail
+    # each part rests on the one before it, its centre on the container's
+    top = box.position[2] + shape_of(box.class_name).floor
+    for step in actions.steps:
+        final = report.final_poses[step.object_index].position
+        top += case.scene.objects[step.object_index].height
+        assert math.dist(final[:2], box.position[:2]) < 0.001
+        assert final[2] == pytest.approx(top, abs=0.0005)

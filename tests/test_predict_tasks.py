@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from mlmd.components import ComponentContext
-from mlmd.config import load_cell_config, shipped_config
+from mlmd.config import ConfigError, load_cell_config, shipped_config
 from mlmd.model import (
     Category,
     Demo,
@@ -130,10 +130,10 @@ def make_case(task: int, seed: int, moved: bool | None = None) -> Case:
     return Case(task, seed, layout, objects, scene, observed, prompt, goals(layout, objects))
 
 
-def grounded():
+def grounded(**settings):
     from mlmd_plugins.predictors.grounded import GroundedPredictor
 
-    return GroundedPredictor(ComponentContext(CELL, {}, Path("."), "grounded"))
+    return GroundedPredictor(ComponentContext(CELL, settings, Path("."), "grounded"))
 
 
 def play(case: Case, steps):
@@ -208,12 +208,39 @@ def test_steps_follow_the_planner_conventions() -> None:
     assert step.place.position[2] == pytest.approx(floor + obj.height + 0.002, abs=1e-9)
 
 
-def test_same_shape_parts_do_not_overlap_in_the_container() -> None:
-    from mlmd_plugins.synthetic.scene import hulls_overlap
-
+def test_same_shape_parts_are_stacked_flush_at_the_container_centre() -> None:
     for seed in range(4):
         case = make_case(5, seed, True)
         steps = grounded().predict(case.prompt, case.scene, case.observed).steps
+        assert len(steps) >= 2
+        box = case.scene.objects[
+            next(i for i, o in enumerate(case.scene.objects) if o.class_name in steps[0].target)
+        ]
+        symmetry = shape_of(steps[0].object_class).symmetry
+        first = steps[0].place
+        floor = box.position[2] + shape_of(box.class_name).floor
+        top = floor
+        for step in steps:
+            # every part's centre on the container's, each one on the last one's top face
+            assert math.dist(step.place.position[:2], box.position[:2]) < 1e-9, f"seed {seed}"
+            height = case.scene.objects[step.object_index].height
+            assert step.place.position[2] == pytest.approx(top + height + 0.002, abs=1e-9)
+            top += height
+            # and turned to lie as the first one does
+            turns = (step.place.yaw() - first.yaw()) * symmetry / (2 * math.pi)
+            assert abs(turns - round(turns)) < 1e-6, f"seed {seed}"
+        final, _ = play(case, steps)
+        for step in steps:
+            x, y, _ = final[case.objects[step.object_index].id]
+            assert math.dist((x, y), box.position[:2]) < 1e-9
+
+
+def _assert_side_by_side(predictor, seeds) -> None:
+    from mlmd_plugins.synthetic.scene import hulls_overlap
+
+    for seed in seeds:
+        case = make_case(5, seed, True)
+        steps = predictor.predict(case.prompt, case.scene, case.observed).steps
         assert len(steps) >= 2
         final, _ = play(case, steps)
         ids = {case.objects[s.object_index].id for s in steps}
@@ -221,6 +248,40 @@ def test_same_shape_parts_do_not_overlap_in_the_container() -> None:
         for a in range(len(placed)):
             for b in range(a + 1, len(placed)):
                 assert not hulls_overlap(placed[a].outline(), placed[b].outline(), 0.0), f"seed {seed}"
+
+
+def test_same_shape_parts_lie_side_by_side_when_stacking_is_off() -> None:
+    _assert_side_by_side(grounded(stack_height_m=0), range(4))
+
+
+def test_a_stack_that_would_rise_too_high_is_laid_side_by_side() -> None:
+    def stack_height(seed: int) -> float:
+        case = make_case(5, seed, True)
+        steps = grounded().predict(case.prompt, case.scene, case.observed).steps
+        return sum(case.scene.objects[s.object_index].height for s in steps)
+
+    heights = {seed: stack_height(seed) for seed in range(12)}
+    tall = [seed for seed, h in heights.items() if h > 0.06]
+    low = [seed for seed, h in heights.items() if h <= 0.06]
+    assert tall and low, heights
+    _assert_side_by_side(grounded(stack_height_m=0.06), tall)
+    case = make_case(5, low[0], True)
+    steps = grounded(stack_height_m=0.06).predict(case.prompt, case.scene, case.observed).steps
+    assert all(s.place.position[:2] == steps[0].place.position[:2] for s in steps)
+
+
+@pytest.mark.parametrize(
+    ("settings", "named"),
+    [
+        ({"stack_hight_m": 0.05}, "stack_height_m"),
+        ({"stack_height_m": -0.1}, "[0, 0.3)"),
+        ({"tool_clearance_m": True}, "got True"),
+    ],
+)
+def test_predictor_settings_are_checked(settings, named) -> None:
+    with pytest.raises(ConfigError) as err:
+        grounded(**settings)
+    assert named in str(err.value) and next(iter(settings)) in str(err.value)
 
 
 def test_rearrange_moves_the_occupant_first_to_a_free_spot() -> None:

@@ -13,7 +13,7 @@ from mlmd_plugins.drake.scenes import default_cell, make_object, scene_of
 
 from mlmd.model import Plan
 from mlmd.shapes import shape_of
-from mlmd.standing import standing_heights, surface_under
+from mlmd.standing import standing_heights, support_under, surface_under
 
 FLOOR = shape_of("white_container").floor
 
@@ -42,6 +42,18 @@ def test_a_part_in_a_container_stands_on_its_floor(cell) -> None:
     table = cell.table.height
     assert surface_under(0.40, 0.10, scene.objects, table) == pytest.approx(table + FLOOR)
     assert surface_under(0.30, -0.15, scene.objects, table) == table
+
+
+def test_a_part_let_go_over_another_rests_on_its_top(cell) -> None:
+    scene = _in_container(cell)
+    table, part = cell.table.height, scene.objects[1]
+    # over the pentagon: its top face, not the floor under it
+    assert support_under(0.40, 0.10, scene.objects, table) == pytest.approx(part.position[2])
+    # beside it, still in the container: the floor; outside: the table
+    assert support_under(0.40 + 0.03, 0.10, scene.objects, table) == pytest.approx(table + FLOOR)
+    assert support_under(0.30, 0.25, scene.objects, table) == table
+    # surface_under knows only floors and the table
+    assert surface_under(0.40, 0.10, scene.objects, table) == pytest.approx(table + FLOOR)
 
 
 def test_a_misread_top_keeps_the_measured_height(cell) -> None:

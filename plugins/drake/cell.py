@@ -18,7 +18,6 @@ per job and are handed to the collision checker as added shapes (:func:`object_p
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import cv2
@@ -189,19 +188,3 @@ def container_pieces(shape: CatalogueShape) -> list[tuple[Shape, RigidTransform]
         pieces.append((Box(lx, w, h), RigidTransform([cx, cy + sign * (ly - w) / 2, h / 2])))
         pieces.append((Box(w, ly - 2 * w, h), RigidTransform([cx + sign * (lx - w) / 2, cy, h / 2])))
     return pieces
-
-
-def surface_below(
-    x: float, y: float, table_z: float, containers: list[tuple[CatalogueShape, float, float, float, float]]
-) -> float:
-    """The height a released part drops to at (x, y): a container's floor or the table.
-
-    ``containers`` holds (shape, x, y, yaw, bottom z) of every container in the scene.
-    """
-    for shape, cx, cy, cyaw, cz in containers:
-        c, s = math.cos(-cyaw), math.sin(-cyaw)
-        lx, ly = c * (x - cx) - s * (y - cy), s * (x - cx) + c * (y - cy)
-        inner = shape.inner_outline()
-        if inner[:, 0].min() <= lx <= inner[:, 0].max() and inner[:, 1].min() <= ly <= inner[:, 1].max():
-            return cz + CONTAINER_FLOOR_M
-    return table_z

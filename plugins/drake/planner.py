@@ -24,6 +24,7 @@ trapezoid of each straight segment (:mod:`mlmd_plugins.drake.timing`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -34,7 +35,6 @@ from mlmd_plugins.drake.cell import (
     build_robot_diagram,
     collision_solid,
     object_parts,
-    surface_below,
 )
 from mlmd_plugins.drake.ik import TcpIk
 from mlmd_plugins.drake.paths import connect
@@ -49,7 +49,7 @@ from mlmd.config import CellConfig, ConfigError
 from mlmd.goals import inside_by
 from mlmd.model import ActionSequence, DetectedScene, GripperCommand, JointTrajectory, Move, PickPlace, Plan
 from mlmd.shapes import shape_of
-from mlmd.standing import standing_heights
+from mlmd.standing import standing_heights, support_under
 
 #: the carried part's collision bottom sits this far above its real bottom.
 CARRY_MARGIN_M = 0.008
@@ -244,12 +244,12 @@ class _Job:
         self.p.checker.RemoveAllAddedCollisionShapes("carried")
         X_WO = self.p.tcp_pose(q_place) @ X_TO
         x, y, _ = X_WO.translation()
-        containers = [
-            (shape_of(o.class_name), *self.where[k][0][:2], self.where[k][1], self.where[k][0][2] - o.height)
+        others = [
+            dataclasses.replace(o, position=tuple(self.where[k][0]), yaw=self.where[k][1])
             for k, o in enumerate(self.scene.objects)
-            if shape_of(o.class_name).container and k != i
+            if k != i
         ]
-        z = surface_below(x, y, self.cell.table.height, containers) + self.heights[i]
+        z = support_under(x, y, others, self.cell.table.height) + self.heights[i]
         self.where[i] = (np.array([x, y, z]), _yaw(X_WO.rotation()))
 
     # steps

@@ -47,11 +47,6 @@ def wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-def object_bottom(obj: DetectedObject) -> float:
-    """The z of what the object stands on (its top face less its measured height)."""
-    return obj.position[2] - obj.height
-
-
 def scale_of(obj: DetectedObject) -> float:
     """The object's size relative to its catalogue shape, from the detected footprint
     (1 when the detector gives none)."""
@@ -122,11 +117,6 @@ def _edge_normals(poly: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- containers
 
 
-def container_floor(container: DetectedObject) -> float:
-    """The z of a container's floor, what parts put into it rest on."""
-    return object_bottom(container) + shape_of(container.class_name).floor
-
-
 def container_region(container: DetectedObject, max_scale: float = math.inf) -> np.ndarray:
     """The inner outline of a container's floor in the base frame (scaled as detected,
     at most ``max_scale`` times the catalogue's)."""
@@ -148,10 +138,11 @@ def container_holding(xy: Sequence[float], objects: Iterable[DetectedObject]) ->
     return None
 
 
-def surface_under(x: float, y: float, objects: Sequence[DetectedObject], table_z: float) -> float:
-    """What a part put down at (x, y) rests on: a container's floor or the table."""
-    i = container_holding((x, y), objects)
-    return container_floor(objects[i]) if i is not None else table_z
+def turned_like(current: float, reference: float, symmetry: int) -> float:
+    """The yaw nearest to ``current`` at which a part with ``symmetry`` turns (see
+    :attr:`mlmd.shapes.Shape.symmetry`) lies as it does at ``reference``."""
+    step = 2 * math.pi / symmetry
+    return wrap(reference + step * round(wrap(current - reference) / step))
 
 
 def _yaw_options(current: float, reference: float, count: int = 24) -> list[float]:

@@ -13,14 +13,19 @@ What each task's prompt holds (see the task templates) and what the steps do:
 4. "Follow the motion of {dragged object}, {scene images}.": the object through every
    demonstrated position in order; the other objects stay.
 5. "Put the same shape objects into {base object}.": every object of the shape the scene
-   holds more than once, none of the others, side by side in the container.
+   holds more than once, none of the others, stacked at the container's centre (parts of
+   one shape lie flush on each other, and each centre then lands on the container's: the
+   paper's EID); side by side when the stack would rise above ``stack_height_m``.
 6. "Put the {dragged object} into {base object}, then {base object}, finally restore it
    into its initial container.": the initial container is the one holding it now.
 
-Anything it cannot ground raises :class:`StageError` with the reason. Setting
-(``stages.predictor.settings``): ``tool_clearance_m``, how far the tool's axis keeps from a
-container's walls when it sets a part down inside (the tool's radius plus the planner's
-padding; default 0.018).
+Anything it cannot ground raises :class:`StageError` with the reason. Settings
+(``stages.predictor.settings``):
+
+* ``tool_clearance_m``: how far the tool's axis keeps from a container's walls when it sets
+  a part down inside (the tool's radius plus the planner's padding; default 0.018);
+* ``stack_height_m``: the highest a stack of parts of one class put into one container
+  may rise above its floor (default 0.08, three 25 mm parts); 0 puts them side by side.
 """
 
 from __future__ import annotations
@@ -44,7 +49,8 @@ from mlmd.model import (
     PromptSegment,
     SegmentKind,
 )
-from mlmd.standing import standing_heights
+from mlmd.shapes import shape_of
+from mlmd.standing import standing_heights, support_under
 
 from .geometry import (
     RELEASE_GAP_M,
@@ -53,8 +59,8 @@ from .geometry import (
     container_slots,
     free_spot,
     hulls_overlap,
-    surface_under,
     tcp_pose,
+    turned_like,
     wrap,
 )
 from .grounding import expect_category, ground_object, ground_segment, object_images, scene_images
@@ -66,6 +72,10 @@ IN_PLACE_M = 0.003
 TOOL_CLEARANCE_M = 0.018
 #: a target spot counts as occupied when another footprint comes this close to it (m)
 SPOT_GAP_M = 0.004
+#: the highest a stack of one class's parts in a container may rise above its floor (m)
+STACK_HEIGHT_M = 0.08
+#: the predictor's settings, each a length in metres within [0, most)
+SETTINGS = {"tool_clearance_m": (TOOL_CLEARANCE_M, 0.05), "stack_height_m": (STACK_HEIGHT_M, 0.3)}
 
 
 @dataclass
@@ -81,10 +91,13 @@ class _Tracked:
 class _Steps:
     """The steps being built and where every scene object stands after them."""
 
-    def __init__(self, scene: DetectedScene, table_z: float, tool_clearance: float) -> None:
+    def __init__(
+        self, scene: DetectedScene, table_z: float, tool_clearance: float, stack_height: float
+    ) -> None:
         self.scene = scene
         self.table_z = table_z
         self.tool_clearance = tool_clearance
+        self.stack_height = stack_height
         self.at = {
             i: _Tracked(o.position[0], o.position[1], o.position[2], o.yaw)
             for i, o in enumerate(scene.objects)
@@ -111,7 +124,7 @@ class _Steps:
             raise StageError(f"object {i} is a {obj.class_name}, a base object: it is not moved")
         now = self.at[i]
         others = [o for k, o in enumerate(self.objects_now()) if k != i]
-        surface = surface_under(x, y, others, self.table_z)
+        surface = support_under(x, y, others, self.table_z)
         height = self.heights[i]
         pick = tcp_pose(now.x, now.y, now.top, now.yaw)
         place = tcp_pose(x, y, surface + height + RELEASE_GAP_M, yaw)
@@ -130,18 +143,34 @@ class _Steps:
         ]
 
     def into(self, parts: Sequence[int], container: int, target: str) -> None:
-        """Steps that put ``parts`` side by side into ``container``, clear of its contents."""
+        """Steps that put ``parts`` into ``container``, clear of its contents: stacked on one
+        slot when they are of one class and the stack stays under ``stack_height``, else
+        side by side."""
         objects = self.objects_now()
         box = objects[container]
         obstacles = [self.hull(k) for k in self.contents(container, without=parts)]
-        slots = container_slots(box, [objects[i] for i in parts], obstacles, self.tool_clearance)
+        stack = self.stacks(parts)
+        slots = container_slots(
+            box, [objects[i] for i in parts[: 1 if stack else None]], obstacles, self.tool_clearance
+        )
         if slots is None:
             names = ", ".join(objects[i].class_name for i in parts)
-            raise StageError(
-                f"{names} do not fit side by side into the {box.class_name} (object {container})"
-            )
+            how = "on a stack" if stack else "side by side"
+            raise StageError(f"{names} do not fit {how} into the {box.class_name} (object {container})")
+        if stack:
+            x, y, yaw = slots[0]
+            order = shape_of(objects[parts[0]].class_name).symmetry
+            # each part turned like the one under it (within its symmetry), so they lie flush
+            slots = [(x, y, yaw)] + [(x, y, turned_like(objects[i].yaw, yaw, order)) for i in parts[1:]]
         for i, (x, y, yaw) in zip(parts, slots, strict=True):
             self.move(i, x, y, yaw, target)
+
+    def stacks(self, parts: Sequence[int]) -> bool:
+        """Whether ``parts`` go into a container on one stack: several of one class, no
+        higher together than ``stack_height``."""
+        classes = {self.scene.objects[i].class_name for i in parts}
+        height = sum(self.heights[i] for i in parts)
+        return len(parts) > 1 and len(classes) == 1 and height <= self.stack_height
 
 
 class GroundedPredictor(Component):
@@ -152,14 +181,21 @@ class GroundedPredictor(Component):
 
     def __init__(self, context: ComponentContext) -> None:
         self.table_z = float(context.cell.table.height)
-        self.tool_clearance = TOOL_CLEARANCE_M
+        values = {key: default for key, (default, _) in SETTINGS.items()}
         for key, value in context.settings.items():
             where = f"stages.predictor.settings.{key}"
-            if key != "tool_clearance_m":
-                raise ConfigError(context.cell.source, where, "unknown setting; expected tool_clearance_m")
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 0.05:
-                raise ConfigError(context.cell.source, where, f"expected metres in [0, 0.05), got {value!r}")
-            self.tool_clearance = float(value)
+            if key not in SETTINGS:
+                raise ConfigError(
+                    context.cell.source, where, f"unknown setting; expected one of {', '.join(SETTINGS)}"
+                )
+            most = SETTINGS[key][1]
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < most:
+                raise ConfigError(
+                    context.cell.source, where, f"expected metres in [0, {most}), got {value!r}"
+                )
+            values[key] = float(value)
+        self.tool_clearance = values["tool_clearance_m"]
+        self.stack_height = values["stack_height_m"]
 
     def predict(self, prompt: Prompt, scene: DetectedScene, observed: ObservedDemo) -> ActionSequence:
         """The steps of ``prompt``'s task in ``scene``; StageError says what cannot be grounded."""
@@ -173,7 +209,7 @@ class GroundedPredictor(Component):
         }
         if prompt.task not in tasks:
             raise StageError(f"the grounded predictor knows tasks {sorted(tasks)}, not task {prompt.task}")
-        steps = _Steps(scene, self.table_z, self.tool_clearance)
+        steps = _Steps(scene, self.table_z, self.tool_clearance, self.stack_height)
         tasks[prompt.task](prompt, scene, observed, steps)
         return ActionSequence(prompt.task, tuple(steps.steps), self.name)
 

@@ -26,8 +26,9 @@ from mlmd.model import (
     Prompt,
 )
 from mlmd.shapes import shape_of
+from mlmd.standing import surface_under
 
-from .geometry import RELEASE_GAP_M, surface_under, tcp_pose
+from .geometry import RELEASE_GAP_M, tcp_pose
 
 #: an object whose centre shifted more than this between START and END has moved (m)
 MOVE_THRESHOLD_M = 0.015
