@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from mlmd_plugins.predictors.geometry import convex_hull, hulls_overlap, overlaps_at
 
 SQUARE = np.array([[0.0, 0.0], [0.02, 0.0], [0.02, 0.02], [0.0, 0.02]])
@@ -50,3 +51,35 @@ def test_a_gap_keeps_polygons_apart_by_it() -> None:
     # 5 mm, 15 mm and 1 mm apart
     assert overlaps_at(SQUARE, offsets, SQUARE, 0.0).tolist() == [False, False, False]
     assert overlaps_at(SQUARE, offsets, SQUARE, 0.01).tolist() == [True, False, True]
+
+
+def test_a_shape_symmetry_is_the_turns_that_map_its_outline_onto_itself() -> None:
+    import math
+
+    from mlmd.shapes import shape_of
+
+    expected = {"square": 4, "pentagon": 5, "hexagon": 6, "flower": 5, "round": 48}
+    assert {name: shape_of(name).symmetry for name in expected} == expected
+    # a letter's catalogue outline is the hull of its strokes: a square
+    assert shape_of("letter_e").symmetry == 4
+    # every turn of the symmetry maps vertices onto vertices; half of one does not
+    square = shape_of("square").outline
+    for turn, maps in ((math.pi / 2, True), (math.pi / 4, False)):
+        c, s = math.cos(turn), math.sin(turn)
+        turned = square @ np.array([[c, s], [-s, c]])
+        gaps = np.linalg.norm(turned[:, None] - square[None], axis=2).min(axis=1)
+        assert (gaps.max() < 1e-9) == maps
+
+
+def test_turned_like_is_the_nearest_yaw_that_lies_as_the_reference() -> None:
+    import math
+
+    from mlmd_plugins.predictors.geometry import turned_like
+
+    # a square at 0.1 rad put on one at 1.0 rad: 1.0 - pi/2 is the nearest equivalent
+    assert turned_like(0.1, 1.0, 4) == pytest.approx(1.0 - math.pi / 2)
+    assert turned_like(0.9, 1.0, 4) == pytest.approx(1.0)
+    # no symmetry: the reference itself, whatever the turn
+    assert turned_like(-3.0, 1.0, 1) == pytest.approx(1.0)
+    # a round part need not turn more than half a step
+    assert abs(turned_like(0.3, 0.0, 48) - 0.3) <= math.pi / 48 + 1e-12
