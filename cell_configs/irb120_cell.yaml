@@ -33,7 +33,9 @@ stages:
   scene_source: {use: realsense}
   classifier: {use: vcm}
   detector: {use: learned}
-  predictor: {use: grounded}
+  # parts of one class put into one container are stacked at its centre up to
+  # stack_height_m (0.08); 0 sets them side by side (parts that do not stack flat)
+  predictor: {use: grounded, settings: {stack_height_m: 0.08}}
   planner: {use: drake}
   backend:
     use: rapid
