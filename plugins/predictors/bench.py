@@ -451,6 +451,9 @@ def outcome_in_truth(truth, scene, report) -> tuple[dict, list]:
     return final, releases
 
 
+# --------------------------------------------------------------------------- the run
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; write the Markdown report, the chart and the JSON."""
     from mlmd_plugins.synthetic import default_cell_path
