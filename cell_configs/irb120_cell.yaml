@@ -34,8 +34,8 @@ stages:
   classifier: {use: vcm}
   detector: {use: learned}
   # parts of one class put into one container are stacked at its centre up to
-  # stack_height_m (0.08); 0 sets them side by side (parts that do not stack flat)
-  predictor: {use: grounded, settings: {stack_height_m: 0.08}}
+  # stack_height_m (0.1); 0 sets them side by side (parts that do not stack flat)
+  predictor: {use: grounded, settings: {stack_height_m: 0.1}}
   planner: {use: drake}
   backend:
     use: rapid

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -37,19 +36,6 @@ class Shape:
     def radius(self) -> float:
         """The largest distance from the centre to the outline."""
         return float(np.max(np.linalg.norm(self.outline, axis=1)))
-
-    @cached_property
-    def symmetry(self) -> int:
-        """How many turns about its centre map the outline onto itself (1: none but the
-        full turn; a square 4, the round part as many as its outline has vertices)."""
-        outline = self.outline
-        for n in range(len(outline), 1, -1):
-            a = 2 * math.pi / n
-            turned = outline @ np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
-            gaps = np.linalg.norm(turned[:, None, :] - outline[None, :, :], axis=2).min(axis=1)
-            if gaps.max() < 1e-6:
-                return n
-        return 1
 
     def extent(self) -> tuple[float, float]:
         """The footprint's size along x and y at yaw 0."""

@@ -53,33 +53,39 @@ def test_a_gap_keeps_polygons_apart_by_it() -> None:
     assert overlaps_at(SQUARE, offsets, SQUARE, 0.01).tolist() == [True, False, True]
 
 
-def test_a_shape_symmetry_is_the_turns_that_map_its_outline_onto_itself() -> None:
-    import math
-
+def _part(name: str, x: float, y: float, yaw: float):
+    """A detected object as the detectors report it: a part at its top face, a container at
+    its base with height 0."""
+    from mlmd.model import Category, DetectedObject
     from mlmd.shapes import shape_of
 
-    expected = {"square": 4, "pentagon": 5, "hexagon": 6, "flower": 5, "round": 48}
-    assert {name: shape_of(name).symmetry for name in expected} == expected
-    # a letter's catalogue outline is the hull of its strokes: a square
-    assert shape_of("letter_e").symmetry == 4
-    # every turn of the symmetry maps vertices onto vertices; half of one does not
-    square = shape_of("square").outline
-    for turn, maps in ((math.pi / 2, True), (math.pi / 4, False)):
-        c, s = math.cos(turn), math.sin(turn)
-        turned = square @ np.array([[c, s], [-s, c]])
-        gaps = np.linalg.norm(turned[:, None] - square[None], axis=2).min(axis=1)
-        assert (gaps.max() < 1e-9) == maps
+    base = shape_of(name).container
+    height = 0.0 if base else shape_of(name).height
+    category = Category.BASE if base else Category.DRAGGED
+    crop = np.zeros((1, 1, 3), np.uint8)
+    return DetectedObject(
+        name, category, 1.0, (0, 0, 1, 1), (0, 0), (x, y, height), height, (0, 0), yaw, crop
+    )
 
 
-def test_turned_like_is_the_nearest_yaw_that_lies_as_the_reference() -> None:
-    import math
+def test_a_stack_takes_one_point_and_no_part_turns_more_than_it_must() -> None:
+    from mlmd_plugins.predictors.geometry import container_slots, hulls_overlap
 
-    from mlmd_plugins.predictors.geometry import turned_like
+    box = _part("white_container", 0.40, 0.10, 0.3)
+    parts = [_part("square", 0.30, -0.1, yaw) for yaw in (0.1, 0.7, -1.2)]
+    slots = container_slots(box, parts, stack=True)
+    assert slots is not None
+    # all at the container's centre, each at its own yaw (at the centre any yaw fits)
+    assert all(s[:2] == pytest.approx((0.40, 0.10), abs=1e-9) for s in slots)
+    assert [s[2] for s in slots] == pytest.approx([0.1, 0.7, -1.2])
+    # with a part beside the centre, the stack goes elsewhere: still one point, clear of it
+    from mlmd_plugins.predictors.geometry import Footprint
 
-    # a square at 0.1 rad put on one at 1.0 rad: 1.0 - pi/2 is the nearest equivalent
-    assert turned_like(0.1, 1.0, 4) == pytest.approx(1.0 - math.pi / 2)
-    assert turned_like(0.9, 1.0, 4) == pytest.approx(1.0)
-    # no symmetry: the reference itself, whatever the turn
-    assert turned_like(-3.0, 1.0, 1) == pytest.approx(1.0)
-    # a round part need not turn more than half a step
-    assert abs(turned_like(0.3, 0.0, 48) - 0.3) <= math.pi / 48 + 1e-12
+    there = Footprint.of(_part("round", 0.43, 0.10, 0.0)).placed(0.43, 0.10, 0.0)
+    moved = container_slots(box, parts, [there], stack=True)
+    assert moved is not None and len({s[:2] for s in moved}) == 1
+    assert moved[0][:2] != pytest.approx((0.40, 0.10), abs=1e-3)
+    for part, (x, y, yaw) in zip(parts, moved, strict=True):
+        assert not hulls_overlap(Footprint.of(part, 0.0).placed(x, y, yaw), there, 0.0)
+    # side by side, the same parts take three points
+    assert len({s[:2] for s in container_slots(box, parts)}) == 3

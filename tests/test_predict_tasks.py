@@ -208,7 +208,7 @@ def test_steps_follow_the_planner_conventions() -> None:
     assert step.place.position[2] == pytest.approx(floor + obj.height + 0.002, abs=1e-9)
 
 
-def test_same_shape_parts_are_stacked_flush_at_the_container_centre() -> None:
+def test_same_shape_parts_are_stacked_at_the_container_centre_unturned() -> None:
     for seed in range(4):
         case = make_case(5, seed, True)
         steps = grounded().predict(case.prompt, case.scene, case.observed).steps
@@ -216,19 +216,15 @@ def test_same_shape_parts_are_stacked_flush_at_the_container_centre() -> None:
         box = case.scene.objects[
             next(i for i, o in enumerate(case.scene.objects) if o.class_name in steps[0].target)
         ]
-        symmetry = shape_of(steps[0].object_class).symmetry
-        first = steps[0].place
-        floor = box.position[2] + shape_of(box.class_name).floor
-        top = floor
+        top = box.position[2] + shape_of(box.class_name).floor
         for step in steps:
             # every part's centre on the container's, each one on the last one's top face
             assert math.dist(step.place.position[:2], box.position[:2]) < 1e-9, f"seed {seed}"
             height = case.scene.objects[step.object_index].height
             assert step.place.position[2] == pytest.approx(top + height + 0.002, abs=1e-9)
             top += height
-            # and turned to lie as the first one does
-            turns = (step.place.yaw() - first.yaw()) * symmetry / (2 * math.pi)
-            assert abs(turns - round(turns)) < 1e-6, f"seed {seed}"
+            # at the centre every yaw fits: no part is turned (a turn swings its detection error)
+            assert step.place.yaw() == pytest.approx(step.pick.yaw(), abs=1e-9), f"seed {seed}"
         final, _ = play(case, steps)
         for step in steps:
             x, y, _ = final[case.objects[step.object_index].id]

@@ -138,13 +138,6 @@ def container_holding(xy: Sequence[float], objects: Iterable[DetectedObject]) ->
     return None
 
 
-def turned_like(current: float, reference: float, symmetry: int) -> float:
-    """The yaw nearest to ``current`` at which a part with ``symmetry`` turns (see
-    :attr:`mlmd.shapes.Shape.symmetry`) lies as it does at ``reference``."""
-    step = 2 * math.pi / symmetry
-    return wrap(reference + step * round(wrap(current - reference) / step))
-
-
 def _yaw_options(current: float, reference: float, count: int = 24) -> list[float]:
     """Candidate yaws, the smallest turn from ``current`` first (the part's own yaw, then
     ``count`` steps aligned with ``reference``, the container's yaw)."""
@@ -157,13 +150,16 @@ def container_slots(
     parts: Sequence[DetectedObject],
     obstacles: Sequence[np.ndarray] = (),
     tool_clearance: float = 0.0,
+    stack: bool = False,
 ) -> list[tuple[float, float, float]] | None:
     """A pose (x, y, yaw) for each of ``parts`` inside ``container``, every footprint within
     the floor and clear of the others and of ``obstacles`` (hulls already in it), and every
-    centre (where the tool comes down) ``tool_clearance`` from the walls.
+    centre (where the tool comes down) ``tool_clearance`` from the walls. Each part takes
+    the smallest turn that fits.
 
     One part goes to the centre; several are spread out, each as far from those placed
-    before as it fits, the first in a corner. None when they do not all fit.
+    before as it fits, the first in a corner. With ``stack``, the first goes where one part
+    would and the others onto it, at the same point. None when they do not all fit.
     """
     # The planner models parts and containers at their catalogue size: a slot must suit
     # both that model and the detected sizes, so the larger part and smaller container win.
@@ -187,10 +183,12 @@ def container_slots(
     for part in parts:
         foot = Footprint.of(part, 0.0, min_scale=1.0)
         hulls = [(yaw, foot.placed(0.0, 0.0, yaw)) for yaw in _yaw_options(part.yaw, container.yaw)]
-        if centres:
+        if stack and out:  # onto the stack's first part: the one point it took
+            order = np.flatnonzero(np.all(world == out[0][:2], axis=1))
+        elif centres:
             d = np.min(np.linalg.norm(world[:, None, :] - np.array(centres)[None], axis=2), axis=1)
             order = np.argsort(-d, kind="stable")
-        elif len(parts) == 1:
+        elif len(parts) == 1 or stack:
             order = np.argsort(np.linalg.norm(grid, axis=1), kind="stable")
         else:
             order = np.argsort(-(grid[:, 0] + grid[:, 1]), kind="stable")
@@ -198,8 +196,9 @@ def container_slots(
         if slot is None:
             return None
         x, y, yaw, hull = slot
-        placed.append(hull)
-        centres.append(np.array([x, y]))
+        if not stack:  # a stack's parts lie on each other, not beside
+            placed.append(hull)
+            centres.append(np.array([x, y]))
         out.append((x, y, yaw))
     return out
 

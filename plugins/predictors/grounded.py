@@ -13,9 +13,10 @@ What each task's prompt holds (see the task templates) and what the steps do:
 4. "Follow the motion of {dragged object}, {scene images}.": the object through every
    demonstrated position in order; the other objects stay.
 5. "Put the same shape objects into {base object}.": every object of the shape the scene
-   holds more than once, none of the others, stacked at the container's centre (parts of
-   one shape lie flush on each other, and each centre then lands on the container's: the
-   paper's EID); side by side when the stack would rise above ``stack_height_m``.
+   holds more than once, none of the others, stacked at the container's centre (each
+   centre then lands on the container's: the paper's EID), each part turned no more than
+   it must be (a turn swings the part's detection error around the cup); side by side when
+   the stack would rise above ``stack_height_m``.
 6. "Put the {dragged object} into {base object}, then {base object}, finally restore it
    into its initial container.": the initial container is the one holding it now.
 
@@ -25,7 +26,8 @@ Anything it cannot ground raises :class:`StageError` with the reason. Settings
 * ``tool_clearance_m``: how far the tool's axis keeps from a container's walls when it sets
   a part down inside (the tool's radius plus the planner's padding; default 0.018);
 * ``stack_height_m``: the highest a stack of parts of one class put into one container
-  may rise above its floor (default 0.08, three 25 mm parts); 0 puts them side by side.
+  may rise above its floor (default 0.1: three parts of up to 33 mm, the catalogue's 25 mm
+  ones with room for their size to vary); 0 puts them side by side.
 """
 
 from __future__ import annotations
@@ -49,7 +51,6 @@ from mlmd.model import (
     PromptSegment,
     SegmentKind,
 )
-from mlmd.shapes import shape_of
 from mlmd.standing import standing_heights, support_under
 
 from .geometry import (
@@ -60,7 +61,6 @@ from .geometry import (
     free_spot,
     hulls_overlap,
     tcp_pose,
-    turned_like,
     wrap,
 )
 from .grounding import expect_category, ground_object, ground_segment, object_images, scene_images
@@ -73,7 +73,7 @@ TOOL_CLEARANCE_M = 0.018
 #: a target spot counts as occupied when another footprint comes this close to it (m)
 SPOT_GAP_M = 0.004
 #: the highest a stack of one class's parts in a container may rise above its floor (m)
-STACK_HEIGHT_M = 0.08
+STACK_HEIGHT_M = 0.1
 #: the predictor's settings, each a length in metres within [0, most)
 SETTINGS = {"tool_clearance_m": (TOOL_CLEARANCE_M, 0.05), "stack_height_m": (STACK_HEIGHT_M, 0.3)}
 
@@ -150,18 +150,11 @@ class _Steps:
         box = objects[container]
         obstacles = [self.hull(k) for k in self.contents(container, without=parts)]
         stack = self.stacks(parts)
-        slots = container_slots(
-            box, [objects[i] for i in parts[: 1 if stack else None]], obstacles, self.tool_clearance
-        )
+        slots = container_slots(box, [objects[i] for i in parts], obstacles, self.tool_clearance, stack)
         if slots is None:
             names = ", ".join(objects[i].class_name for i in parts)
             how = "on a stack" if stack else "side by side"
             raise StageError(f"{names} do not fit {how} into the {box.class_name} (object {container})")
-        if stack:
-            x, y, yaw = slots[0]
-            order = shape_of(objects[parts[0]].class_name).symmetry
-            # each part turned like the one under it (within its symmetry), so they lie flush
-            slots = [(x, y, yaw)] + [(x, y, turned_like(objects[i].yaw, yaw, order)) for i in parts[1:]]
         for i, (x, y, yaw) in zip(parts, slots, strict=True):
             self.move(i, x, y, yaw, target)
 
