@@ -173,12 +173,15 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
     shutil.copytree(job, out / "jobs" / "bright" / "task1" / "seed0000")  # the cache is reused
     parser = argparse.ArgumentParser()
     bench.setup(parser)
+    from mlmd.config import shipped_config
+
     args = parser.parse_args(
         ["--jobs", "1", "--tasks", "1", "--lighting", "bright", "--methods", "vima,mlm_n", "--out", str(out),
-         "--json", str(out / "r.json"), "--quiet"]
+         "--json", str(out / "r.json"), "--cell", str(shipped_config()), "--quiet"]
     )  # fmt: skip
     assert bench.run(args) == 0
     data = json.loads((out / "r.json").read_text())
+    assert f"--cell {shipped_config()}" in data["meta"]["command"]  # the command reruns it
     for method in ("vima", "mlm_n"):
         cell = data["summary"][method]["bright"]["1"]
         assert cell["jobs"] == 1 and 0.0 <= cell["success_rate"] <= 1.0

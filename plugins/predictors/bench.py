@@ -560,6 +560,7 @@ def run(args: argparse.Namespace) -> int:
             + "".join(
                 f" --{flag.replace('_', '-')} {getattr(args, flag)}"
                 for flag in (
+                    "cell",
                     "weights_small",
                     "weights_normal",
                     "detector_weights_small",
