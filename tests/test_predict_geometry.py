@@ -89,3 +89,26 @@ def test_a_stack_takes_one_point_and_no_part_turns_more_than_it_must() -> None:
         assert not hulls_overlap(Footprint.of(part, 0.0).placed(x, y, yaw), there, 0.0)
     # side by side, the same parts take three points
     assert len({s[:2] for s in container_slots(box, parts)}) == 3
+
+
+def test_a_stack_that_does_not_fit_is_laid_side_by_side() -> None:
+    """Two squares, the second larger as detected, and a round part already in the
+    container: the smaller goes to the corner farthest from the round one, where the larger
+    does not fit on it; side by side both fit."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from mlmd_plugins.predictors.geometry import container_slots
+    from mlmd_plugins.predictors.grounded import _Steps
+
+    box = _part("white_container", 0.40, 0.10, 0.0)
+    small = _part("square", 0.30, -0.10, 0.0)
+    big = dataclasses.replace(_part("square", 0.30, -0.05, 0.0), size=(0.04, 0.04))
+    there = _part("round", 0.37, 0.07, 0.0)
+    there = dataclasses.replace(there, position=(0.37, 0.07, there.position[2] + 0.003))  # on the floor
+    assert container_slots(box, [small, big], [], stack=True) is not None
+    steps = _Steps(SimpleNamespace(objects=(box, small, big, there)), 0.0, 0.0, 0.1)
+    assert steps.stacks([1, 2])
+    steps.into([1, 2], 0, "white_container")
+    first, second = (s.place.position[:2] for s in steps.steps)
+    assert first != second  # side by side: the stack did not fit

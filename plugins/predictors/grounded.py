@@ -144,17 +144,22 @@ class _Steps:
 
     def into(self, parts: Sequence[int], container: int, target: str) -> None:
         """Steps that put ``parts`` into ``container``, clear of its contents: stacked on one
-        slot when they are of one class and the stack stays under ``stack_height``, else
-        side by side."""
+        slot when they are of one class, the stack stays under ``stack_height`` and it fits,
+        else side by side."""
         objects = self.objects_now()
         box = objects[container]
         obstacles = [self.hull(k) for k in self.contents(container, without=parts)]
-        stack = self.stacks(parts)
-        slots = container_slots(box, [objects[i] for i in parts], obstacles, self.tool_clearance, stack)
+        chosen = [objects[i] for i in parts]
+        slots = None
+        if self.stacks(parts):
+            slots = container_slots(box, chosen, obstacles, self.tool_clearance, stack=True)
+        if slots is None:  # no stack, or none fits: side by side
+            slots = container_slots(box, chosen, obstacles, self.tool_clearance)
         if slots is None:
-            names = ", ".join(objects[i].class_name for i in parts)
-            how = "on a stack" if stack else "side by side"
-            raise StageError(f"{names} do not fit {how} into the {box.class_name} (object {container})")
+            names = ", ".join(o.class_name for o in chosen)
+            raise StageError(
+                f"{names} do not fit side by side into the {box.class_name} (object {container})"
+            )
         for i, (x, y, yaw) in zip(parts, slots, strict=True):
             self.move(i, x, y, yaw, target)
 
