@@ -110,42 +110,45 @@ def test_a_simulated_run_is_judged_by_the_ground_truth(job: Path) -> None:
     assert verdicts == {"GroundedPredictor": True, "VimaOneShot": False}
 
 
-def test_a_placement_is_judged_where_the_true_part_lands_not_the_detected_one(job: Path) -> None:
-    """The simulation moves the detected part: in the true world the cup holds the true
-    part, which lands off the simulated place by its detection error, turned with it; the
-    container stays where it truly is."""
+def _run_detected_off(job: Path, errors: dict):
+    """Task 1 planned and simulated on detections off the truth by ``errors`` (m, by
+    category); returns (truth, scene, actions, plan, report)."""
     import dataclasses
-    import math
 
     from mlmd_plugins.drake.backend import DrakeSimBackend
     from mlmd_plugins.drake.planner import DrakePlanner
     from mlmd_plugins.predictors.grounded import GroundedPredictor
-    from mlmd_plugins.synthetic.truth import placement_error
     from mlmd_plugins.tasks.templates import SimpleManipulation
 
     truth, exact, observed = _inputs(job)
-    errors = {"dragged": (0.002, 0.0), "base": (0.0, -0.003)}  # detected off by these (m)
-    scene = dataclasses.replace(
-        exact,
-        objects=tuple(
-            dataclasses.replace(
-                o,
-                position=(
-                    o.position[0] + errors[o.category.value][0],
-                    o.position[1] + errors[o.category.value][1],
-                    o.position[2],
-                ),
-            )
-            for o in exact.objects
-        ),
-    )
+
+    def off(o):
+        dx, dy = errors[o.category.value]
+        return dataclasses.replace(o, position=(o.position[0] + dx, o.position[1] + dy, o.position[2]))
+
+    scene = dataclasses.replace(exact, objects=tuple(off(o) for o in exact.objects))
     prompt = SimpleManipulation().fill(observed, scene, JobRequest("j", job))
     actions = GroundedPredictor(ComponentContext(CELL, {}, Path("."), "p")).predict(prompt, scene, observed)
-    planner = DrakePlanner(ComponentContext(CELL, {}, Path("/tmp/unused"), "drake"))
+    plan = DrakePlanner(ComponentContext(CELL, {}, Path("/tmp/unused"), "drake")).plan(actions, scene)
     report = DrakeSimBackend(ComponentContext(CELL, {}, Path("/tmp/unused"), "drake_sim")).execute(
-        planner.plan(actions, scene), scene
+        plan, scene
     )
+    return truth, scene, actions, plan, report
+
+
+def test_a_placement_is_judged_where_the_true_part_lands_not_the_detected_one(job: Path) -> None:
+    """The simulation moves the detected part: in the true world the cup holds the true
+    part, which lands off the simulated place by its detection error, turned with it; the
+    container stays where it truly is."""
+    import math
+
+    from mlmd_plugins.synthetic.truth import placement_error
+
+    errors = {"dragged": (0.002, 0.0), "base": (0.0, -0.003)}  # detected off by these (m)
+    truth, scene, actions, plan, report = _run_detected_off(job, errors)
     final, releases = bench.outcome_in_truth(truth, scene, report)
+    # the cup, 2 mm off the part's centre, seals: the grasps change nothing
+    assert bench.outcome_in_truth(truth, scene, report, plan) == (final, releases)
     ids = bench.match_detections(truth, scene)
     (step,) = actions.steps
     part, box = step.object_index, next(i for i, o in enumerate(scene.objects) if o.class_name in step.target)
@@ -166,6 +169,26 @@ def test_a_placement_is_judged_where_the_true_part_lands_not_the_detected_one(jo
     assert math.dist(sim.position[:2], scene.objects[box].position[:2]) < 1e-6
     eid = placement_error(truth, final)
     assert eid == pytest.approx(math.dist(expected, (tx, ty)), abs=1e-9) and eid > 0.001
+
+
+def test_a_grasp_beside_the_true_part_picks_nothing(job: Path) -> None:
+    """Detected 22 mm off, further than the part reaches from its centre: the simulation
+    moves the detected part, but the real cup comes down beside the true one."""
+    from mlmd_plugins.synthetic.truth import succeeded
+
+    truth, scene, actions, plan, report = _run_detected_off(
+        job, {"dragged": (0.022, 0.0), "base": (0.0, 0.0)}
+    )
+    assert report.completed and len(report.releases) == 1  # the simulation saw nothing wrong
+    ids = bench.match_detections(truth, scene)
+    part = ids[actions.steps[0].object_index]
+    assert bench.outcome_in_truth(truth, scene, report)[0][part] != pytest.approx(
+        (*truth.current_scene.by_id(part).position[:2], truth.current_scene.by_id(part).yaw)
+    )
+    final, releases = bench.outcome_in_truth(truth, scene, report, plan)
+    true = truth.current_scene.by_id(part)
+    assert final[part] == pytest.approx((true.position[0], true.position[1], true.yaw))  # it stayed
+    assert releases == [] and not succeeded(truth, final, releases)
 
 
 def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path) -> None:

@@ -357,7 +357,8 @@ def run_job(
         if final_state == State.DONE:
             scene = store.load_stage(job_id, State.DETECT)
             report = store.load_stage(job_id, State.EXECUTE)
-            final, releases = outcome_in_truth(truth, scene, report)
+            plan = store.load_stage(job_id, State.PLAN)
+            final, releases = outcome_in_truth(truth, scene, report, plan)
             success = succeeded(truth, final, releases)
             error = placement_error(truth, final)
             eid = None if math.isnan(error) else error
@@ -426,7 +427,7 @@ def match_detections(truth, scene) -> dict[int, int]:
     return out
 
 
-def outcome_in_truth(truth, scene, report) -> tuple[dict, list]:
+def outcome_in_truth(truth, scene, report, plan=None) -> tuple[dict, list]:
     """Where each matched object ends in the synthetic world and where the robot put objects
     down, in order, by truth id: (x, y, yaw).
 
@@ -436,7 +437,11 @@ def outcome_in_truth(truth, scene, report) -> tuple[dict, list]:
     true part, whose centre is off the detected one by the detection error: it lands off
     the simulated place by that error, turned as the part turned. Judged in the simulation's
     own frame, every placement would be as exact as the planner and the EID blind to the
-    detector. An object the robot did not touch ends where it truly is."""
+    detector. An object the robot did not touch ends where it truly is.
+
+    With the ``plan``, each grasp is checked against the true part: where the cup comes
+    down off its true outline (a detection or calibration error larger than the part), it
+    picks nothing and the part stays where it truly was, whatever the simulation did."""
     ids = match_detections(truth, scene)
 
     def in_truth(i: int, pose) -> tuple[float, float, float]:
@@ -448,7 +453,35 @@ def outcome_in_truth(truth, scene, report) -> tuple[dict, list]:
 
     final = {ids[i]: in_truth(i, p) for i, p in report.final_poses.items() if i in ids}
     releases = [(ids[i], in_truth(i, p)) for i, p in report.releases if i in ids]
-    return final, releases
+    if plan is None:
+        return final, releases
+    return _sealed(truth, plan, report, ids, in_truth, final)
+
+
+def _sealed(truth, plan, report, ids, in_truth, final) -> tuple[dict, list]:
+    """:func:`outcome_in_truth`'s poses with every grasp that misses the true part undone."""
+    from mlmd.goals import point_in_polygon
+    from mlmd.model import Move
+
+    now = {o.id: (o.position[0], o.position[1], o.yaw) for o in truth.current_scene.objects}
+    pending = list(report.releases)  # the simulation's put-downs, in step order
+    releases, missed = [], set()
+    for move in plan.items:
+        if not isinstance(move, Move) or move.phase != "grasp" or move.tcp_positions is None:
+            continue
+        i = plan.steps[move.step_index].object_index
+        released = pending.pop(0)[1] if pending and pending[0][0] == i else None
+        if i not in ids:
+            continue
+        ident = ids[i]
+        x, y, yaw = now[ident]
+        outline = truth.current_scene.by_id(ident).placed().moved(x, y, yaw).outline()
+        if ident in missed or not point_in_polygon(move.tcp_positions[-1][:2], outline):
+            missed.add(ident)  # the cup comes down beside the part: it stays
+        elif released is not None:
+            now[ident] = in_truth(i, released)
+            releases.append((ident, now[ident]))
+    return {**final, **{ident: now[ident] for ident in missed}}, releases
 
 
 # --------------------------------------------------------------------------- the run
