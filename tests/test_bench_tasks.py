@@ -100,7 +100,7 @@ def test_a_simulated_run_is_judged_by_the_ground_truth(job: Path) -> None:
         actions = predictor(ComponentContext(CELL, {}, Path("."), "p")).predict(prompt, scene, observed)
         plan = planner.plan(actions, scene)
         report = backend.execute(plan, scene)
-        final, releases = bench.outcome_in_truth(truth, scene, report)
+        final, releases = bench.outcome_in_truth(truth, scene, report, plan)
         verdicts[predictor.__name__] = succeeded(truth, final, releases)
         if predictor is GroundedPredictor:
             assert len(releases) == 1
@@ -146,9 +146,8 @@ def test_a_placement_is_judged_where_the_true_part_lands_not_the_detected_one(jo
 
     errors = {"dragged": (0.002, 0.0), "base": (0.0, -0.003)}  # detected off by these (m)
     truth, scene, actions, plan, report = _run_detected_off(job, errors)
-    final, releases = bench.outcome_in_truth(truth, scene, report)
-    # the cup, 2 mm off the part's centre, seals: the grasps change nothing
-    assert bench.outcome_in_truth(truth, scene, report, plan) == (final, releases)
+    # the cup, 2 mm off the part's centre, seals on the true part
+    final, releases = bench.outcome_in_truth(truth, scene, report, plan)
     ids = bench.match_detections(truth, scene)
     (step,) = actions.steps
     part, box = step.object_index, next(i for i, o in enumerate(scene.objects) if o.class_name in step.target)
@@ -174,6 +173,8 @@ def test_a_placement_is_judged_where_the_true_part_lands_not_the_detected_one(jo
 def test_a_grasp_beside_the_true_part_picks_nothing(job: Path) -> None:
     """Detected 22 mm off, further than the part reaches from its centre: the simulation
     moves the detected part, but the real cup comes down beside the true one."""
+    import math
+
     from mlmd_plugins.synthetic.truth import succeeded
 
     truth, scene, actions, plan, report = _run_detected_off(
@@ -181,12 +182,11 @@ def test_a_grasp_beside_the_true_part_picks_nothing(job: Path) -> None:
     )
     assert report.completed and len(report.releases) == 1  # the simulation saw nothing wrong
     ids = bench.match_detections(truth, scene)
-    part = ids[actions.steps[0].object_index]
-    assert bench.outcome_in_truth(truth, scene, report)[0][part] != pytest.approx(
-        (*truth.current_scene.by_id(part).position[:2], truth.current_scene.by_id(part).yaw)
-    )
+    index = actions.steps[0].object_index
+    part, true = ids[index], truth.current_scene.by_id(ids[index])
+    # the simulation moved its part well away from where the true one lies
+    assert math.dist(report.final_poses[index].position[:2], true.position[:2]) > 0.03
     final, releases = bench.outcome_in_truth(truth, scene, report, plan)
-    true = truth.current_scene.by_id(part)
     assert final[part] == pytest.approx((true.position[0], true.position[1], true.yaw))  # it stayed
     assert releases == [] and not succeeded(truth, final, releases)
 

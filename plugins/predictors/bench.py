@@ -427,7 +427,7 @@ def match_detections(truth, scene) -> dict[int, int]:
     return out
 
 
-def outcome_in_truth(truth, scene, report, plan=None) -> tuple[dict, list]:
+def outcome_in_truth(truth, scene, report, plan) -> tuple[dict, list]:
     """Where each matched object ends in the synthetic world and where the robot put objects
     down, in order, by truth id: (x, y, yaw).
 
@@ -439,9 +439,12 @@ def outcome_in_truth(truth, scene, report, plan=None) -> tuple[dict, list]:
     own frame, every placement would be as exact as the planner and the EID blind to the
     detector. An object the robot did not touch ends where it truly is.
 
-    With the ``plan``, each grasp is checked against the true part: where the cup comes
-    down off its true outline (a detection or calibration error larger than the part), it
-    picks nothing and the part stays where it truly was, whatever the simulation did."""
+    Each grasp of the ``plan`` is checked against the true part: where the cup comes down
+    off its true outline (a detection or calibration error larger than the part), it picks
+    nothing and the part stays where it truly was, whatever the simulation did."""
+    from mlmd.goals import point_in_polygon
+    from mlmd.model import Move
+
     ids = match_detections(truth, scene)
 
     def in_truth(i: int, pose) -> tuple[float, float, float]:
@@ -450,18 +453,6 @@ def outcome_in_truth(truth, scene, report, plan=None) -> tuple[dict, list]:
         ex, ey = true.position[0] - detected.position[0], true.position[1] - detected.position[1]
         c, s = math.cos(turn), math.sin(turn)
         return (pose.position[0] + c * ex - s * ey, pose.position[1] + s * ex + c * ey, true.yaw + turn)
-
-    final = {ids[i]: in_truth(i, p) for i, p in report.final_poses.items() if i in ids}
-    releases = [(ids[i], in_truth(i, p)) for i, p in report.releases if i in ids]
-    if plan is None:
-        return final, releases
-    return _sealed(truth, plan, report, ids, in_truth, final)
-
-
-def _sealed(truth, plan, report, ids, in_truth, final) -> tuple[dict, list]:
-    """:func:`outcome_in_truth`'s poses with every grasp that misses the true part undone."""
-    from mlmd.goals import point_in_polygon
-    from mlmd.model import Move
 
     now = {o.id: (o.position[0], o.position[1], o.yaw) for o in truth.current_scene.objects}
     pending = list(report.releases)  # the simulation's put-downs, in step order
@@ -481,6 +472,7 @@ def _sealed(truth, plan, report, ids, in_truth, final) -> tuple[dict, list]:
         elif released is not None:
             now[ident] = in_truth(i, released)
             releases.append((ident, now[ident]))
+    final = {ids[i]: in_truth(i, p) for i, p in report.final_poses.items() if i in ids}
     return {**final, **{ident: now[ident] for ident in missed}}, releases
 
 
