@@ -18,7 +18,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor, wait
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -210,7 +210,7 @@ class JobRunner:
         #: DETECT's label-free work, started beside CLASSIFY (see _observe_early)
         self._lookahead: ThreadPoolExecutor | None = None
         self._early: dict[str, Future[tuple[DetectedScene, ObservedDemo]]] = {}
-        #: the prompt records being written beside PLAN (see _prompt)
+        #: the prompt records being written beside EXECUTE (see _plan)
         self._records: dict[str, Future[None]] = {}
         self._lock = threading.Lock()
         #: set by the daemon on SIGTERM: an execution stopped now is interrupted, not failed
@@ -273,7 +273,7 @@ class JobRunner:
             self._early.pop(job.job_id, None)  # not going on to DETECT: its early work is dropped
         if new in TERMINAL:
             self._cancelled.discard(job.job_id)
-            self._records.pop(job.job_id, None)  # a job cancelled before PLAN waits for nothing
+            self._records.pop(job.job_id, None)  # a job cancelled before EXECUTE waits for nothing
         self._notify("after_state", job=job, state=state, outcome=result.outcome, detail=result.detail)
         return new
 
@@ -496,33 +496,57 @@ class JobRunner:
                     {"task": choice.task, "confidence": round(choice.confidence, 4)},
                 )
         self.store.save_stage(job.job_id, State.PROMPT, prompt)
-        # the operator's record of the prompt (its JSON and pictures) is written beside
-        # PLAN, which waits for it: it needs no part of the job's own thread
-        record = self._prompt_record(job)
-        self._records[job.job_id] = self._beside(write_prompt_record, prompt, record)
-        return StepResult(Outcome.OK, token_text(prompt), {"prompt": str(record / "prompt.png")})
+        return StepResult(
+            Outcome.OK, token_text(prompt), {"prompt": str(self._prompt_record(job) / "prompt.png")}
+        )
 
     def _prompt_record(self, job: JobRequest) -> Path:
         return self.store.folder(job.job_id) / "prompt"
 
+    def _write_prompt_record(self, job: JobRequest) -> None:
+        """The operator's record of the job's prompt (its JSON and pictures)."""
+        try:
+            write_prompt_record(self.store.load_stage(job.job_id, State.PROMPT), self._prompt_record(job))
+        except OSError as exc:
+            raise StageError(f"the prompt record could not be written: {exc}") from exc
+
     def _plan(self, job: JobRequest) -> StepResult:
-        """Plan the motion while the prompt record is written; the job leaves PLAN with
-        its record complete (written here if a restart since PROMPT lost it)."""
-        record = self._records.pop(job.job_id, None)
+        """Plan the motion, then the prompt record: a job that stops here (failed, or held
+        for the operator, who reads it) leaves PLAN with its record written; one going on
+        to EXECUTE has it written beside the motion, for EXECUTE to collect. Writing it
+        beside PLAN instead cost PLAN its second core's share of the interpreter (pydrake
+        holds the GIL in its calls)."""
         try:
             result = self._plan_motion(job)
-        finally:
-            if record is not None:
-                wait([record])
-        if record is not None:
-            try:
-                record.result()
-            except OSError as exc:
-                raise StageError(f"the prompt record could not be written: {exc}") from exc
-        elif not (self._prompt_record(job) / "prompt.png").is_file():
-            prompt = self.store.load_stage(job.job_id, State.PROMPT)
-            write_prompt_record(prompt, self._prompt_record(job))
+        except Exception:
+            self._record_quietly(job)
+            raise
+        if result.outcome == Outcome.OK:
+            self._records[job.job_id] = self._beside(self._write_prompt_record, job)
+        else:
+            self._write_prompt_record(job)
         return result
+
+    def _record_quietly(self, job: JobRequest) -> None:
+        """The prompt record of a job failing for another reason, which stays its reason."""
+        try:
+            self._write_prompt_record(job)
+        except StageError:
+            log.exception("prompt_record_failed")
+
+    def _collect_prompt_record(self, job: JobRequest, record: Future[None] | None) -> str:
+        """Wait for the prompt record written beside EXECUTE (written here where a restart
+        since PLAN lost it); what went wrong with it, or "" (the motion is done by then:
+        a record that could not be written is said, not a failed job)."""
+        try:
+            if record is not None:
+                record.result()
+            elif not (self._prompt_record(job) / "prompt.png").is_file():
+                self._write_prompt_record(job)
+        except StageError as exc:
+            log.warning("prompt_record_failed", error=str(exc))
+            return str(exc)
+        return ""
 
     def _plan_motion(self, job: JobRequest) -> StepResult:
         from mlmd.safety import check_plan
@@ -547,6 +571,14 @@ class JobRunner:
         return StepResult(Outcome.OK, detail, data)
 
     def _execute(self, job: JobRequest) -> StepResult:
+        record = self._records.pop(job.job_id, None)
+        try:
+            result = self._execute_plan(job)
+        finally:
+            trouble = self._collect_prompt_record(job, record)
+        return replace(result, detail=f"{result.detail}; {trouble}") if trouble else result
+
+    def _execute_plan(self, job: JobRequest) -> StepResult:
         from mlmd.safety import check_plan
 
         plan = self.store.load_stage(job.job_id, State.PLAN)

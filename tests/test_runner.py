@@ -281,18 +281,20 @@ def test_detect_work_started_for_a_job_that_fails_classification_is_dropped(
     assert runner.run_to_rest(new_job(runner, "j2")) == State.DONE
 
 
-def test_the_prompt_record_is_written_beside_plan_and_again_after_a_restart(
+def test_the_prompt_record_is_written_beside_execute_and_again_after_a_restart(
     with_testcell: None, tmp_path: Path
 ) -> None:
     runner = make_runner(tmp_path)
     job = new_job(runner)
+    assert runner.run_through(job, State.PLAN) == State.EXECUTE
+    assert job in runner._records  # begun as PLAN ended, for EXECUTE to collect
     assert runner.run_to_rest(job) == State.DONE
     record = runner.store.folder(job) / "prompt"
     assert (record / "prompt.json").is_file() and (record / "prompt.png").is_file()
     assert runner._records == {}
-    # a restart between PROMPT and PLAN (the record's writing cut short): PLAN writes it
+    # a restart between PLAN and EXECUTE (the record's writing cut short): EXECUTE writes it
     second = new_job(runner, "j2")
-    assert runner.run_through(second, State.PROMPT) == State.PLAN
+    assert runner.run_through(second, State.PLAN) == State.EXECUTE
     runner._records[second].result()
     shutil.rmtree(runner.store.folder(second) / "prompt")
     restarted = JobRunner(
@@ -302,13 +304,32 @@ def test_the_prompt_record_is_written_beside_plan_and_again_after_a_restart(
     assert (restarted.store.folder(second) / "prompt" / "prompt.png").is_file()
 
 
-def test_a_prompt_record_that_cannot_be_written_fails_the_job_at_plan(
+def test_a_job_stopping_at_plan_leaves_it_with_its_prompt_record(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "held").mkdir()
+    (tmp_path / "failed").mkdir()
+    held = make_runner(tmp_path / "held", confirm_before_execute=True)
+    job = new_job(held)
+    assert held.run_to_rest(job) == State.CONFIRM_PLAN
+    assert (held.store.folder(job) / "prompt" / "prompt.png").is_file()  # the operator reads it
+    assert held._records == {}
+    monkeypatch.setenv("MLMD_TEST_FAIL", "PLAN")
+    failed = make_runner(tmp_path / "failed")
+    job = new_job(failed)
+    assert failed.run_to_rest(job) == State.FAILED
+    assert (failed.store.folder(job) / "prompt" / "prompt.png").is_file()
+
+
+def test_a_prompt_record_that_cannot_be_written_is_said_when_the_job_has_executed(
     with_testcell: None, tmp_path: Path
 ) -> None:
     runner = make_runner(tmp_path)
     job = new_job(runner)
     runner.store.folder(job).mkdir(parents=True, exist_ok=True)
     (runner.store.folder(job) / "prompt").write_text("a file where the record's folder goes")
-    assert runner.run_to_rest(job) == State.FAILED
-    failed = runner.journal.transitions(job)[-1]
-    assert failed.from_state == State.PLAN and "the prompt record could not be written" in failed.detail
+    assert runner.run_to_rest(job) == State.DONE  # the motion is done: the job is not failed for it
+    executed = runner.journal.transitions(job)[-1]
+    assert (
+        executed.from_state == State.EXECUTE and "the prompt record could not be written" in executed.detail
+    )
