@@ -390,11 +390,16 @@ class JobRunner:
 
     def _detect(self, job: JobRequest) -> StepResult:
         early = self._early.pop(job.job_id, None)
-        scene, observed = early.result() if early is not None else self._observe(job)
+        if early is not None:
+            scene, observed = early.result()  # saved already, beside CLASSIFY
+        else:
+            scene, observed = self._observe(job)
+            self._save_detections(job, scene, observed)
         if self._pauses_read(job):
-            observed = self._read_pauses(observed, scene)
-        self.store.save_stage(job.job_id, OBSERVED, observed)
-        self.store.save_stage(job.job_id, State.DETECT, scene)
+            read = self._read_pauses(observed, scene)
+            if read is not observed:
+                observed = read
+                self.store.save_stage(job.job_id, OBSERVED, observed)
         names = ", ".join(o.class_name for o in scene.objects) or "nothing"
         frames = len(observed.key_frames)
         data = {"objects": len(scene.objects), "key_frames": frames, "beside_classify": early is not None}
@@ -415,15 +420,28 @@ class JobRunner:
             scene = scene_job.result() if scene_job is not None else detector.detect(capture)
         return scene, observed
 
+    def _save_detections(self, job: JobRequest, scene: DetectedScene, observed: ObservedDemo) -> None:
+        self.store.save_stage(job.job_id, OBSERVED, observed)
+        self.store.save_stage(job.job_id, State.DETECT, scene)
+
     def _observe_early(self, job: JobRequest) -> None:
         """Start :meth:`_observe` on the lookahead thread, for DETECT to collect: the
         classifier spends most of its time in one core's work (decoding is split in two,
-        the network gains little from a second thread), the detector uses the other."""
+        the network gains little from a second thread), the detector uses the other.
+        Its results are saved there too, where their writes (fsyncs of some 10 MB: key
+        frames and the scene) wait beside CLASSIFY rather than in DETECT; they stand in
+        the job's record from then on, and DETECT, which alone moves the job on, saves
+        them again when it detects afresh (a restart, a job held at CLASSIFY)."""
         if not self.cell.jobs.detect_beside_classify:
             return
         if any(kind not in self.components for kind in STAGE_KINDS[State.DETECT]):
             return  # DETECT reports the missing component itself
-        self._early[job.job_id] = self._beside(self._observe, job)
+        self._early[job.job_id] = self._beside(self._observe_and_save, job)
+
+    def _observe_and_save(self, job: JobRequest) -> tuple[DetectedScene, ObservedDemo]:
+        scene, observed = self._observe(job)
+        self._save_detections(job, scene, observed)
+        return scene, observed
 
     def _beside(self, work: Callable[..., Any], *args: Any) -> Future:
         """Run ``work(*args)`` on the lookahead thread, beside the job's own."""

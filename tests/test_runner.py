@@ -269,6 +269,18 @@ def test_detect_work_runs_beside_the_classifier_when_the_cell_allows(
         assert stage_s["DETECT"] >= 0.6
 
 
+def test_detect_work_begun_beside_classify_is_saved_there(with_testcell: None, tmp_path: Path) -> None:
+    runner = make_runner(tmp_path)
+    job = new_job(runner, task=2)
+    assert runner.run_through(job, State.CLASSIFY) == State.DETECT
+    scene, observed = runner._early[job].result()
+    # in the record before DETECT runs: DETECT only collects them
+    fresh = JobStore(tmp_path / "jobs")  # no values kept in memory: what is on disk
+    assert len(fresh.load_stage(job, State.DETECT).objects) == len(scene.objects)
+    assert len(fresh.load_stage(job, "OBSERVED").key_frames) == len(observed.key_frames)
+    assert runner.run_to_rest(job) == State.DONE
+
+
 def test_detect_work_started_for_a_job_that_fails_classification_is_dropped(
     with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
