@@ -308,7 +308,7 @@ def test_ik_restarts_from_home_when_the_seed_leads_nowhere(planner):
 
     target = np.array([0.40, 0.05, 0.10])
     args = (planner.plant, planner.handles, planner.lower, planner.upper, 0, np.random.default_rng(0))
-    bare, homed = TcpIk(*args), TcpIk(*args, home=planner.q_home)
+    bare, homed = TcpIk(*args, closed_form=False), TcpIk(*args, home=planner.q_home, closed_form=False)
     # a seed SNOPT does not get from to a tool-down pose at the target
     rng = np.random.default_rng(5)
     seed = next(s for s in (rng.uniform(planner.lower, planner.upper) for _ in range(50))
@@ -322,7 +322,8 @@ def test_ik_solves_a_near_target_with_its_yaw_by_newton_steps_and_the_rest_by_sn
     from mlmd_plugins.drake.ik import TcpIk, tool_down
 
     args = (planner.plant, planner.handles, planner.lower, planner.upper, 0, np.random.default_rng(0))
-    newton, snopt = TcpIk(*args, newton_reach_m=0.1), TcpIk(*args, newton_reach_m=0.0)
+    newton = TcpIk(*args, newton_reach_m=0.1, closed_form=False)
+    snopt = TcpIk(*args, newton_reach_m=0.0, closed_form=False)
     seed = snopt.solve(np.array([0.40, 0.05, 0.18]), 0.3, planner.q_home)
     assert seed is not None
     below = np.array([0.40, 0.05, 0.10])  # 8 cm straight down: a descent's end
@@ -341,6 +342,72 @@ def test_ik_solves_a_near_target_with_its_yaw_by_newton_steps_and_the_rest_by_sn
     assert newton.solve(below, None, seed) is not None
     assert newton.solve(below, 0.3, seed, accept=lambda q: q[0] > 5.0) is None
     assert newton.newton_solves == 2 and newton.solves >= 3
+
+
+def test_the_closed_form_gives_every_solution_of_a_pose_exactly(planner):
+    from mlmd_plugins.drake.closed_ik import ClosedFormIk
+
+    closed = ClosedFormIk.of(planner.plant, planner.handles.tcp)
+    assert closed is not None
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = rng.uniform(planner.lower, planner.upper)
+        X = planner.tcp_pose(q)
+        found = list(closed.solutions(X.translation(), X.rotation().matrix(), q))
+        assert 1 <= len(found) <= 8
+        wrapped = [np.arctan2(np.sin(s - q), np.cos(s - q)) for s in found]
+        assert min(np.max(np.abs(w)) for w in wrapped) < 1e-9  # the configuration itself is one
+        for s in found:  # and each of them is the same pose, in Drake's kinematics
+            assert closed.reaches(planner.tcp_pose(s), X.translation(), X.rotation().matrix())
+
+
+def test_ik_takes_the_nearest_accepted_closed_form_solution_and_snopt_only_where_none_is(planner):
+    from mlmd_plugins.drake.ik import SEED_WEIGHTS, TcpIk, tool_down
+
+    args = (planner.plant, planner.handles, planner.lower, planner.upper, 0, np.random.default_rng(0))
+    closed, snopt = TcpIk(*args, home=planner.q_home), TcpIk(*args, home=planner.q_home, closed_form=False)
+    seed = planner.q_home
+    for target, yaw in [((0.40, 0.05, 0.10), 0.3), ((0.30, -0.20, 0.12), None), ((0.35, 0.22, 0.2), -1.0)]:
+        q = closed.solve(np.array(target), yaw, seed)
+        X = planner.tcp_pose(q)
+        np.testing.assert_allclose(X.translation(), target, atol=1e-7)  # exact, where SNOPT stops near
+        np.testing.assert_allclose(X.rotation().matrix()[:, 2], [0.0, 0.0, -1.0], atol=1e-7)
+        if yaw is None:
+            assert q[5] == pytest.approx(seed[5])  # the tool's turn that moves the arm least
+        else:
+            np.testing.assert_allclose(X.rotation().matrix(), tool_down(yaw).matrix(), atol=1e-7)
+        # the solution SNOPT reaches from the seed, within its tolerances
+        assert np.max(np.abs(q - snopt.solve(np.array(target), yaw, seed))) < 0.02
+    assert (closed.closed_form_solves, closed.solves, closed.newton_solves) == (3, 0, 0)
+    # offered nearest first; every closed-form solution refused, the numeric solver is tried
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        target = planner.tcp_pose(rng.uniform(planner.lower, planner.upper)).translation()
+        offered: list[np.ndarray] = []
+        refuse = lambda q, o=offered: o.append(q) and False  # noqa: E731
+        nearest = closed.solve(target, None, seed)
+        if nearest is None or closed.solve(target, None, seed, accept=refuse) is not None:
+            continue
+        exact = [q for q in offered if np.linalg.norm(planner.tcp_pose(q).translation() - target) < 1e-9]
+        if len(exact) >= 2:
+            break
+    cost = [float(np.sum(SEED_WEIGHTS * (q - seed) ** 2)) for q in exact]
+    assert len(exact) >= 2 and np.allclose(exact[0], nearest) and cost == sorted(cost)
+    assert closed.solves >= 1 and len(offered) > len(exact)
+
+
+def test_an_arm_whose_tcp_is_off_the_last_axis_has_no_closed_form(cell):
+    import dataclasses
+
+    from mlmd_plugins.drake.cell import build_robot_diagram
+    from mlmd_plugins.drake.closed_ik import ClosedFormIk
+
+    tool = dataclasses.replace(cell.robot.tool, tcp_offset=(0.02, 0.0, 0.10))
+    offset = dataclasses.replace(cell, robot=dataclasses.replace(cell.robot, tool=tool))
+    diagram, handles = build_robot_diagram(offset)
+    assert ClosedFormIk.of(diagram.plant(), handles.tcp) is None  # solved numerically, as before
+    diagram, handles = build_robot_diagram(cell)
+    assert ClosedFormIk.of(diagram.plant(), handles.tcp) is not None
 
 
 @pytest.mark.parametrize("name", ["round", "flower", "square", "letter_g"])

@@ -106,6 +106,7 @@ def benchmark(scenes: int, dragged: int, containers: int, seed: int, config: Pat
             "programs_solved": planner.ik.solves,
             "time_per_program_s": planner.ik.solve_time_s / max(1, planner.ik.solves),
             "newton_solved": planner.ik.newton_solves,
+            "closed_form_solved": planner.ik.closed_form_solves,
         },
         "plan_per_job_s": _stats([j["plan_s"] for j in jobs]),
         "plan_per_step_s": _stats([j["per_step_s"] for j in jobs]),
@@ -136,7 +137,7 @@ def run(args) -> int:
         print(
             f"IK: {ik['targets']} targets, success {100 * ik['success_rate']:.1f}%, "
             f"median {ms(t['median'])} per target, {ms(ik['time_per_program_s'])} per SNOPT solve, "
-            f"{ik['newton_solved']} solved by Newton steps"
+            f"{ik['closed_form_solved']} solved in closed form, {ik['newton_solved']} by Newton steps"
         )
     rows = (
         ("plan_per_job_s", "plan per job"),

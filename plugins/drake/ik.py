@@ -1,10 +1,18 @@
-"""Inverse kinematics of the TCP with the tool pointing down, after Drake's InverseKinematics.
+"""Inverse kinematics of the TCP with the tool pointing down.
 
-Each solve is a small nonlinear program (SNOPT): the TCP position within a millimetre
-box, the tool's z axis along base -z (yaw free, or a given yaw), the cell's joint
-limits, and a cost on the distance to the seed so the arm moves as little as it can.
-The first try starts from the seed, the next from the home posture when one is given;
-the other restarts start from random configurations.
+An arm with a closed form (:mod:`.closed_ik`: the IRB120's) is solved exactly first: of
+its solutions within the joint limits, the nearest the seed (by ``SEED_WEIGHTS``, the
+numeric solver's cost) that the caller accepts, each checked against Drake's own pose of
+the TCP. 0.2 ms a target where SNOPT took 1.4-2.2 ms a program, and every branch of the
+arm is tried, where SNOPT's restarts found another only by chance.
+
+Otherwise, and where none of the closed form's solutions is accepted (a target its yaw
+free, whose line of solutions along joint 6 SNOPT may leave), after Drake's
+InverseKinematics: each solve is a small nonlinear program (SNOPT): the TCP position
+within a millimetre box, the tool's z axis along base -z (yaw free, or a given yaw), the
+cell's joint limits, and a cost on the distance to the seed so the arm moves as little as
+it can. The first try starts from the seed, the next from the home posture when one is
+given; the other restarts start from random configurations.
 
 A target with its yaw given and near the seed's TCP (``newton_reach_m``: a descent's
 midpoint, the grasp below the approach) is first solved by Newton steps on Drake's TCP
@@ -21,6 +29,7 @@ import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
+from mlmd_plugins.drake.closed_ik import ClosedFormIk
 from mlmd_plugins.drake.robot import RobotHandles
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
@@ -72,9 +81,12 @@ class TcpIk:
         rng: np.random.Generator,
         home: np.ndarray | None = None,
         newton_reach_m: float = 0.0,
+        closed_form: bool = True,
     ) -> None:
         self.plant, self.handles = plant, handles
         self.context = plant.CreateDefaultContext()
+        #: the arm's closed form, None for an arm without one (or ``closed_form`` False)
+        self.closed = ClosedFormIk.of(plant, handles.tcp) if closed_form else None
         self.newton_reach_m = newton_reach_m
         self.lower, self.upper = lower, upper
         self.restarts, self.rng = restarts, rng
@@ -87,6 +99,7 @@ class TcpIk:
         self.solves = 0
         self.solve_time_s = 0.0
         self.newton_solves = 0
+        self.closed_form_solves = 0
         self.targets: list[tuple[bool, float]] = []
 
     def solve(
@@ -100,6 +113,11 @@ class TcpIk:
         given), near ``seed``, within limits, for which ``accept`` holds; None if none found."""
         seed = np.clip(seed, self.lower, self.upper)
         started = time.perf_counter()
+        for q in self._closed_form(np.asarray(position, float), yaw, seed):
+            if accept(q):
+                self.closed_form_solves += 1
+                self.targets.append((True, time.perf_counter() - started))
+                return q
         if yaw is not None:
             q = self._newton(np.asarray(position, float), yaw, seed)
             if q is not None and accept(q):
@@ -117,6 +135,21 @@ class TcpIk:
                 return q
         self.targets.append((False, time.perf_counter() - started))
         return None
+
+    def _closed_form(self, position: np.ndarray, yaw: float | None, seed: np.ndarray) -> Iterator[np.ndarray]:
+        """The closed form's solutions within the joint limits, turned to the seed, nearest
+        it first, each checked against the plant's pose of the TCP (none without one)."""
+        if self.closed is None:
+            return
+        rotation = None if yaw is None else tool_down(yaw).matrix()
+        found = []
+        for q in self.closed.solutions(position, rotation, seed):
+            q = nearest_turn(q, seed, self.lower, self.upper)
+            if np.all(q >= self.lower) and np.all(q <= self.upper):
+                found.append((float(np.sum(SEED_WEIGHTS * (q - seed) ** 2)), len(found), q))
+        for _, _, q in sorted(found, key=lambda f: f[:2]):
+            if self.closed.reaches(self._tcp(q), position, rotation):
+                yield q
 
     def _starts(self, seed: np.ndarray) -> Iterator[np.ndarray]:
         """Where SNOPT starts, in turn: the seed, the home posture, random configurations
