@@ -3,8 +3,9 @@
 An arm with a closed form (:mod:`.closed_ik`: the IRB120's) is solved exactly first: of
 its solutions within the joint limits, the nearest the seed (by ``SEED_WEIGHTS``, the
 numeric solver's cost) that the caller accepts, each checked against Drake's own pose of
-the TCP. 0.2 ms a target where SNOPT took 1.4-2.2 ms a program, and every branch of the
-arm is tried, where SNOPT's restarts found another only by chance.
+the TCP. Its candidates take 0.13 ms a target (2000 random poses) where SNOPT took
+1.4-2.2 ms a program, and every branch of the arm is tried, where SNOPT's restarts found
+another only by chance.
 
 Otherwise, and where none of the closed form's solutions is accepted (a target its yaw
 free, whose line of solutions along joint 6 SNOPT may leave), after Drake's
