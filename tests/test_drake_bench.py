@@ -36,7 +36,7 @@ def test_bench_plan_writes_its_figures(tmp_path: Path, capsys):
     assert 0.0 <= result["ik"]["success_rate"] <= 1.0
     # the IRB120 has a closed form: it solves every target, no program is needed
     ik = result["ik"]
-    assert ik["closed_form_solved"] == ik["targets"] * ik["success_rate"] > 0
+    assert ik["closed_form_solved"] == round(ik["targets"] * ik["success_rate"]) > 0
     assert ik["programs_solved"] == 0 and ik["newton_solved"] == 0
     # two parts a scene: per-step time is half the per-job time, job by job
     for job in result["jobs"]:

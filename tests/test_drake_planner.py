@@ -381,6 +381,7 @@ def test_ik_takes_the_nearest_accepted_closed_form_solution_and_snopt_only_where
     assert (closed.closed_form_solves, closed.solves, closed.newton_solves) == (3, 0, 0)
     # offered nearest first; every closed-form solution refused, the numeric solver is tried
     rng = np.random.default_rng(1)
+    exact: list[np.ndarray] = []
     for _ in range(100):
         target = planner.tcp_pose(rng.uniform(planner.lower, planner.upper)).translation()
         offered: list[np.ndarray] = []

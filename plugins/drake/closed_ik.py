@@ -38,11 +38,6 @@ CHECK_TOLERANCE = 1e-6
 SELF_CHECKS = 32
 
 
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
 def rot_y(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
@@ -77,9 +72,9 @@ class ClosedFormIk:
     def of(plant: MultibodyPlant, tcp: Frame, rng: np.random.Generator | None = None) -> ClosedFormIk | None:
         """The closed form of ``plant``'s arm, or None where it does not reproduce the
         plant's TCP poses (another arm)."""
-        context = plant.CreateDefaultContext()
         if plant.num_positions() != 6:
             return None
+        context = plant.CreateDefaultContext()
 
         def pose(q: np.ndarray, frame: Frame) -> RigidTransform:
             plant.SetPositions(context, q)
