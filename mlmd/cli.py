@@ -314,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
     # core (a 2-thread detector measured 2149 ms a scene that way, 84 ms on 1 thread); set
     # before any plugin loads torch, and only where the operator has not chosen otherwise
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from mlmd.memory import keep_freed_memory
+
+    keep_freed_memory()  # before the first large buffer (see mlmd.memory)
     from mlmd.components import StageError
     from mlmd.config import ConfigError
     from mlmd.control import ControlError

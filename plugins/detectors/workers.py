@@ -49,7 +49,10 @@ def _start(build: Callable[[ComponentContext], object], context: ComponentContex
 
     import cv2
 
+    from mlmd.memory import keep_freed_memory
+
     global _detector
+    keep_freed_memory()  # a spawned process starts with the allocator's defaults
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with, args=(os.getppid(),), name="parent-watch", daemon=True).start()
     cv2.setNumThreads(1)
