@@ -41,7 +41,12 @@ class Settings:
     # floor is 2 mm thick; depth noise must not lift it above this)
     top_tolerance: float = 0.003  # pixels this close below the highest plateau are the top face
     grid_resolution: float = 0.001  # top-view grid for segmentation
-    shape_resolution: float = 0.00025  # metric grid of a top face for shape analysis
+    # metric grid of a top face for shape analysis: about half the simulated cell's camera
+    # pixel on the table (0.92 mm); a finer grid only rasterises the same outline larger
+    # (0.25 mm cost a key frame's detection 14 % more and found the same objects in 1486
+    # demo key frames). The morphology of shape_features rounds to whole cells of it: at
+    # 0.46 mm a dim letter E read as an A, at 0.4 and 0.5 it did not
+    shape_resolution: float = 0.0005
     min_area: float = 60e-6  # m^2 of footprint; smaller components are noise
     crop_margin: float = 0.15  # crops add this fraction of the box on each side
 
