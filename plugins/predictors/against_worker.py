@@ -54,6 +54,7 @@ def _serve(checkout: Path, method: str, settings: dict) -> int:
         print(f"mlmd came from {mlmd.__file__}, not from {checkout}", file=sys.stderr)
         return 2
     configure_logging("warning")
+    _as_its_cli_would()
     from mlmd_plugins.synthetic import default_cell_path
 
     out = Path(settings["out"])
@@ -74,6 +75,16 @@ def _serve(checkout: Path, method: str, settings: dict) -> int:
         for component in setup.components.values():
             getattr(component, "deactivate", lambda: None)()
     return 0
+
+
+def _as_its_cli_would() -> None:
+    """Set the process up as the checkout's own ``mlmd`` command does before a job: its
+    allocator settings, where it has them (a checkout before session 21 has none)."""
+    try:
+        from mlmd.memory import keep_freed_memory
+    except ImportError:
+        return
+    keep_freed_memory()
 
 
 if __name__ == "__main__":
