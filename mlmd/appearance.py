@@ -13,6 +13,9 @@ both ground, so both use this one measure. Three cues, each in [0, 1]:
 
 from __future__ import annotations
 
+import weakref
+from dataclasses import dataclass
+
 import numpy as np
 
 #: the side of the small patch the crops are shrunk to (pixels)
@@ -24,6 +27,32 @@ COLOUR_SCALE = 20.0
 #: objects of one class scoring closer than this may be twins seen in other light
 #: (identical white containers score up to 0.05 apart between a dim demo and the scene)
 LOOK_ALIKE = 0.08
+
+
+@dataclass(frozen=True)
+class Look:
+    """The three cues of one crop, computed once (see :func:`look`)."""
+
+    histogram: np.ndarray
+    patch: np.ndarray
+    mean_lab: np.ndarray
+
+
+#: id of a crop -> (a weak reference to it, its look): a job's crops are compared with
+#: many others (a task-6 prediction compared each container's crop a dozen times, 9 ms)
+_looks: dict[int, tuple[weakref.ref, Look]] = {}
+
+
+def look(crop: np.ndarray) -> Look:
+    """The cues of a usable crop, kept while the crop lives: a crop is not changed after
+    its detection (the scene's and the key frames' objects are frozen)."""
+    key = id(crop)
+    kept = _looks.get(key)
+    if kept is not None and kept[0]() is crop:
+        return kept[1]
+    found = Look(_histogram(crop), _patch(crop), _mean_lab(crop))
+    _looks[key] = (weakref.ref(crop, lambda _, key=key: _looks.pop(key, None)), found)
+    return found
 
 
 def _histogram(crop: np.ndarray) -> np.ndarray:
@@ -55,9 +84,10 @@ def similarity(a: np.ndarray | None, b: np.ndarray | None) -> float:
         return 0.0
     import cv2
 
-    hist = float(cv2.compareHist(_histogram(a), _histogram(b), cv2.HISTCMP_INTERSECT))
-    ncc = float(np.dot(_patch(a), _patch(b)))
-    colour = 0.5 ** (float(np.linalg.norm(_mean_lab(a) - _mean_lab(b))) / COLOUR_SCALE)
+    x, y = look(a), look(b)  # type: ignore[arg-type]
+    hist = float(cv2.compareHist(x.histogram, y.histogram, cv2.HISTCMP_INTERSECT))
+    ncc = float(np.dot(x.patch, y.patch))
+    colour = 0.5 ** (float(np.linalg.norm(x.mean_lab - y.mean_lab)) / COLOUR_SCALE)
     wh, wp, wc = WEIGHTS
     return wh * hist + wp * (ncc + 1.0) / 2.0 + wc * colour
 
