@@ -283,7 +283,8 @@ class KeyFrame:
     index: int
     time_s: float
     kind: KeyFrameKind
-    image: np.ndarray
+    #: None only for an unread PAUSE frame as a job's record keeps it (the demo holds it)
+    image: np.ndarray | None
     objects: tuple[DetectedObject, ...]
 
 

@@ -98,8 +98,32 @@ def read_pauses(
     """``observed`` with its unread PAUSE frames detected, in time order among the rest."""
     if not observed.unread:
         return observed
-    frames = (*observed.key_frames, *_detected(observed.unread, detector, capture, pool))
+    frames = (*observed.key_frames, *_detected(_pictured(observed), detector, capture, pool))
     return ObservedDemo(observed.demo, tuple(sorted(frames, key=lambda f: f.index)))
+
+
+def for_record(observed: ObservedDemo) -> ObservedDemo:
+    """``observed`` as a job's record keeps it: its unread PAUSE frames without their
+    images, which :func:`read_pauses` takes from the demo again should a reader of pauses
+    be tried (a dim demo has up to nine, 1.2 MB each at 640 px, written and fsynced for
+    nothing in most jobs)."""
+    if all(f.image is None for f in observed.unread):
+        return observed
+    return replace(observed, unread=tuple(replace(f, image=None) for f in observed.unread))
+
+
+def _pictured(observed: ObservedDemo) -> tuple[KeyFrame, ...]:
+    """The unread frames with their images: where the record left them out, the demo's
+    samples at their indices, decoded again (or taken from the decode a job keeps)."""
+    if all(f.image is not None for f in observed.unread):
+        return observed.unread
+    from mlmd.video import decode
+
+    decoded = decode(observed.demo.video)
+    return tuple(
+        f if f.image is not None else replace(f, image=decoded.rgb(decoded.indices.index(f.index)))
+        for f in observed.unread
+    )
 
 
 def _detected(
@@ -421,7 +445,7 @@ class JobRunner:
         return scene, observed
 
     def _save_detections(self, job: JobRequest, scene: DetectedScene, observed: ObservedDemo) -> None:
-        self.store.save_stage(job.job_id, OBSERVED, observed)
+        self.store.save_stage(job.job_id, OBSERVED, for_record(observed))
         self.store.save_stage(job.job_id, State.DETECT, scene)
 
     def _observe_early(self, job: JobRequest) -> None:

@@ -105,6 +105,34 @@ def test_pause_frames_are_detected_only_when_something_reads_them(tmp_path: Path
     assert read_pauses(read, detector, capture) is read and detector.calls == 3  # nothing left to read
 
 
+def test_a_jobs_record_keeps_unread_pauses_without_images_and_reads_them_alike(tmp_path: Path) -> None:
+    from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
+    from mlmd.runner import for_record, observe_demo, read_pauses
+    from mlmd.video import forget_decoded
+
+    script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
+    video = _video(tmp_path / "demo.avi", 20.0, script)
+    k = CameraIntrinsics(160, 160, 150.0, 150.0, 80.0, 80.0)
+    capture = SceneCapture(
+        np.zeros((160, 160, 3), np.uint8), np.zeros((160, 160), np.uint16), k, Pose((0.0, 0.0, 0.5))
+    )
+    decoded = decode(video)
+    demo = Demo(video, decoded.fps, decoded.frame_count, 160, 160)
+    observed = observe_demo(demo, _CountingDetector(), capture, False)
+    record = for_record(observed)
+    assert [f.image for f in record.unread] == [None] and record.key_frames == observed.key_frames
+    assert for_record(record) is record
+    forget_decoded()  # as after a restart: the images come from the demo file again
+    again, read = (
+        read_pauses(record, _CountingDetector(), capture),
+        read_pauses(observed, _CountingDetector(), capture),
+    )
+    assert [f.index for f in again.key_frames] == [f.index for f in read.key_frames]
+    assert all(
+        np.array_equal(a.image, b.image) for a, b in zip(again.key_frames, read.key_frames, strict=True)
+    )
+
+
 def test_only_the_tasks_that_read_pauses_say_so() -> None:
     from mlmd_plugins.predictors.grounded import GroundedPredictor
     from mlmd_plugins.predictors.vima import VimaOneShot
