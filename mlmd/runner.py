@@ -68,12 +68,17 @@ MAX_DETECT_THREADS = 4
 
 
 def observe_demo(
-    demo: Demo, detector: Any, capture: SceneCapture, pauses: bool = True, pool: Detections | None = None
+    demo: Demo,
+    detector: Any,
+    capture: SceneCapture,
+    pauses: bool = True,
+    pool: Detections | None = None,
+    meanwhile: Callable[[], None] | None = None,
 ) -> ObservedDemo:
     """Find the demo's key frames and detect objects in each, through the cell camera;
     with ``pauses`` False only START and END are detected and the PAUSE frames are kept
     unread, for :func:`read_pauses` should a reader of them be tried. With a ``pool`` the
-    key frames are detected in it, concurrently.
+    key frames are detected in it, concurrently, and ``meanwhile`` is called while they are.
 
     Demo frames carry no depth: they are handed to the detector with an all-zero depth
     image, so their objects are located on the table plane.
@@ -89,7 +94,7 @@ def observe_demo(
     found = [KeyFrame(m.index, m.time_s, m.kind, m.rgb, ()) for m in find_key_frames(demo.video)]
     unread = tuple(f for f in found if not pauses and f.kind == KeyFrameKind.PAUSE)
     wanted = [f for f in found if pauses or f.kind != KeyFrameKind.PAUSE]
-    return ObservedDemo(demo, _detected(wanted, detector, capture, pool), unread)
+    return ObservedDemo(demo, _detected(wanted, detector, capture, pool, meanwhile), unread)
 
 
 def read_pauses(
@@ -127,14 +132,22 @@ def _pictured(observed: ObservedDemo) -> tuple[KeyFrame, ...]:
 
 
 def _detected(
-    frames: Sequence[KeyFrame], detector: Any, capture: SceneCapture, pool: Detections | None
+    frames: Sequence[KeyFrame],
+    detector: Any,
+    capture: SceneCapture,
+    pool: Detections | None,
+    meanwhile: Callable[[], None] | None = None,
 ) -> tuple[KeyFrame, ...]:
     """Key frames with the objects the detector finds in each, seen through the cell camera
-    with no depth (so located on the table plane)."""
+    with no depth (so located on the table plane); ``meanwhile`` is called once they are
+    under way in the ``pool`` (without one, before they are detected here)."""
     k = capture.intrinsics
     no_depth = np.zeros((k.height, k.width), np.uint16)
     views = [SceneCapture(f.image, no_depth, k, capture.camera_pose, capture.captured_at) for f in frames]
-    scenes = pool.map(views) if pool is not None else [detector.detect(v) for v in views]
+    pending = [pool.submit(v) for v in views] if pool is not None else []
+    if meanwhile is not None:
+        meanwhile()
+    scenes = [p.result() for p in pending] if pool is not None else [detector.detect(v) for v in views]
     return tuple(replace(f, objects=sc.objects) for f, sc in zip(frames, scenes, strict=True))
 
 
@@ -431,22 +444,37 @@ class JobRunner:
         detail = f"{len(scene.objects)} objects: {names}; {frames} key frames{beside}"
         return StepResult(Outcome.OK, detail, data)
 
-    def _observe(self, job: JobRequest) -> tuple[DetectedScene, ObservedDemo]:
+    def _observe(
+        self, job: JobRequest, on_scene: Callable[[DetectedScene], None] | None = None
+    ) -> tuple[DetectedScene, ObservedDemo]:
         """DETECT's work that needs no task label: the scene captured and detected, the
-        demo's key frames found and START and END detected (PAUSE frames kept unread)."""
+        demo's key frames found and START and END detected (PAUSE frames kept unread).
+        ``on_scene`` is given the scene while START and END are still being detected."""
         capture = self.component("scene_source").capture(job)
         detector = self.component("detector")
         demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
+        scenes: list[DetectedScene] = []
+
+        def scene_ready() -> None:
+            scenes.append(scene_job.result() if scene_job is not None else detector.detect(capture))
+            if on_scene is not None:
+                on_scene(scenes[0])
+
         with detecting(detector) as pool:
             # the scene and the demo's key frames are independent captures: side by side
             scene_job = pool.submit(capture) if pool is not None else None
-            observed = observe_demo(demo, detector, capture, False, pool)
-            scene = scene_job.result() if scene_job is not None else detector.detect(capture)
-        return scene, observed
+            observed = observe_demo(demo, detector, capture, False, pool, scene_ready)
+        return scenes[0], observed
 
     def _save_detections(self, job: JobRequest, scene: DetectedScene, observed: ObservedDemo) -> None:
-        self.store.save_stage(job.job_id, OBSERVED, for_record(observed))
+        self._save_scene(job, scene)
+        self._save_observed(job, observed)
+
+    def _save_scene(self, job: JobRequest, scene: DetectedScene) -> None:
         self.store.save_stage(job.job_id, State.DETECT, scene)
+
+    def _save_observed(self, job: JobRequest, observed: ObservedDemo) -> None:
+        self.store.save_stage(job.job_id, OBSERVED, for_record(observed))
 
     def _observe_early(self, job: JobRequest) -> None:
         """Start :meth:`_observe` on the lookahead thread, for DETECT to collect: the
@@ -463,8 +491,9 @@ class JobRunner:
         self._early[job.job_id] = self._beside(self._observe_and_save, job)
 
     def _observe_and_save(self, job: JobRequest) -> tuple[DetectedScene, ObservedDemo]:
-        scene, observed = self._observe(job)
-        self._save_detections(job, scene, observed)
+        # the scene is written while START and END are detected, not after them
+        scene, observed = self._observe(job, lambda scene: self._save_scene(job, scene))
+        self._save_observed(job, observed)
         return scene, observed
 
     def _beside(self, work: Callable[..., Any], *args: Any) -> Future:

@@ -192,6 +192,43 @@ def test_a_thread_safe_detector_reads_the_key_frames_side_by_side_in_order(tmp_p
     assert detection_pool(_CountingDetector()) is None  # not declared thread-safe: one at a time
 
 
+class _RecordingPool:
+    """A detection pool that detects at once and records what is asked of it, in order."""
+
+    def __init__(self, events: list[str]) -> None:
+        self.events, self.detector = events, _CountingDetector()
+
+    def submit(self, capture):
+        from concurrent.futures import Future
+
+        self.events.append("submit")
+        done: Future = Future()
+        done.set_result(self.detector.detect(capture))
+        real = done.result
+        done.result = lambda *a: (self.events.append("result"), real(*a))[1]  # type: ignore[method-assign]
+        return done
+
+
+def test_meanwhile_runs_once_the_key_frames_are_under_way(tmp_path: Path) -> None:
+    from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
+    from mlmd.runner import observe_demo
+
+    script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
+    video = _video(tmp_path / "demo.avi", 20.0, script)
+    k = CameraIntrinsics(160, 160, 150.0, 150.0, 80.0, 80.0)
+    capture = SceneCapture(
+        np.zeros((160, 160, 3), np.uint8), np.zeros((160, 160), np.uint16), k, Pose((0.0, 0.0, 0.5))
+    )
+    decoded = decode(video)
+    demo = Demo(video, decoded.fps, decoded.frame_count, 160, 160)
+    events: list[str] = []
+    pool = _RecordingPool(events)
+    observed = observe_demo(demo, None, capture, False, pool, lambda: events.append("meanwhile"))
+    # START and END handed over, then the caller's own work (the scene saved), then waited for
+    assert events == ["submit", "submit", "meanwhile", "result", "result"]
+    assert len(observed.key_frames) == 2
+
+
 def test_shrinking_to_several_sizes_down_one_pyramid_gives_each_as_shrunk_alone():
     rng = np.random.default_rng(0)
     frame = rng.integers(0, 256, (640, 640, 3), dtype=np.uint8)
