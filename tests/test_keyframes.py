@@ -75,10 +75,10 @@ class _CountingDetector:
         return DetectedScene(capture, ())
 
 
-@pytest.mark.parametrize("pauses", [True, False])
-def test_pause_frames_are_detected_only_when_something_reads_them(tmp_path: Path, pauses: bool) -> None:
+def _one_pause_demo(tmp_path: Path):
+    """A 160 px demo of one part carried twice with a pause between (START, PAUSE, END),
+    and a capture of the camera that saw it."""
     from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
-    from mlmd.runner import observe_demo, read_pauses
 
     script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
     video = _video(tmp_path / "demo.avi", 20.0, script)
@@ -86,11 +86,17 @@ def test_pause_frames_are_detected_only_when_something_reads_them(tmp_path: Path
     capture = SceneCapture(
         np.zeros((160, 160, 3), np.uint8), np.zeros((160, 160), np.uint16), k, Pose((0.0, 0.0, 0.5))
     )
-    detector = _CountingDetector()
     decoded = decode(video)
-    observed = observe_demo(
-        Demo(video, decoded.fps, decoded.frame_count, 160, 160), detector, capture, pauses
-    )
+    return Demo(video, decoded.fps, decoded.frame_count, 160, 160), capture
+
+
+@pytest.mark.parametrize("pauses", [True, False])
+def test_pause_frames_are_detected_only_when_something_reads_them(tmp_path: Path, pauses: bool) -> None:
+    from mlmd.runner import observe_demo, read_pauses
+
+    demo, capture = _one_pause_demo(tmp_path)
+    detector = _CountingDetector()
+    observed = observe_demo(demo, detector, capture, pauses)
     kinds = [f.kind for f in observed.key_frames]
     all_kinds = [KeyFrameKind.START, KeyFrameKind.PAUSE, KeyFrameKind.END]
     if pauses:
@@ -106,18 +112,10 @@ def test_pause_frames_are_detected_only_when_something_reads_them(tmp_path: Path
 
 
 def test_a_jobs_record_keeps_unread_pauses_without_images_and_reads_them_alike(tmp_path: Path) -> None:
-    from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
     from mlmd.runner import for_record, observe_demo, read_pauses
     from mlmd.video import forget_decoded
 
-    script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
-    video = _video(tmp_path / "demo.avi", 20.0, script)
-    k = CameraIntrinsics(160, 160, 150.0, 150.0, 80.0, 80.0)
-    capture = SceneCapture(
-        np.zeros((160, 160, 3), np.uint8), np.zeros((160, 160), np.uint16), k, Pose((0.0, 0.0, 0.5))
-    )
-    decoded = decode(video)
-    demo = Demo(video, decoded.fps, decoded.frame_count, 160, 160)
+    demo, capture = _one_pause_demo(tmp_path)
     observed = observe_demo(demo, _CountingDetector(), capture, False)
     record = for_record(observed)
     assert [f.image for f in record.unread] == [None] and record.key_frames == observed.key_frames
@@ -163,17 +161,9 @@ class _SlowThreadSafeDetector:
 
 
 def test_a_thread_safe_detector_reads_the_key_frames_side_by_side_in_order(tmp_path: Path) -> None:
-    from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
     from mlmd.runner import detection_pool, observe_demo
 
-    script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
-    video = _video(tmp_path / "demo.avi", 20.0, script)
-    k = CameraIntrinsics(160, 160, 150.0, 150.0, 80.0, 80.0)
-    capture = SceneCapture(
-        np.zeros((160, 160, 3), np.uint8), np.zeros((160, 160), np.uint16), k, Pose((0.0, 0.0, 0.5))
-    )
-    decoded = decode(video)
-    demo = Demo(video, decoded.fps, decoded.frame_count, 160, 160)
+    demo, capture = _one_pause_demo(tmp_path)
     serial = observe_demo(demo, _CountingDetector(), capture)
     detector = _SlowThreadSafeDetector()
     pool = detection_pool(detector)
@@ -210,17 +200,9 @@ class _RecordingPool:
 
 
 def test_meanwhile_runs_once_the_key_frames_are_under_way(tmp_path: Path) -> None:
-    from mlmd.model import CameraIntrinsics, Demo, Pose, SceneCapture
     from mlmd.runner import observe_demo
 
-    script = [(0.6, (30, 30)), (0.8, None), (0.8, (100, 30)), (0.8, None), (0.6, (100, 110))]
-    video = _video(tmp_path / "demo.avi", 20.0, script)
-    k = CameraIntrinsics(160, 160, 150.0, 150.0, 80.0, 80.0)
-    capture = SceneCapture(
-        np.zeros((160, 160, 3), np.uint8), np.zeros((160, 160), np.uint16), k, Pose((0.0, 0.0, 0.5))
-    )
-    decoded = decode(video)
-    demo = Demo(video, decoded.fps, decoded.frame_count, 160, 160)
+    demo, capture = _one_pause_demo(tmp_path)
     events: list[str] = []
     pool = _RecordingPool(events)
     observed = observe_demo(demo, None, capture, False, pool, lambda: events.append("meanwhile"))
