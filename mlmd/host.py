@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import platform
+import time
 from pathlib import Path
 
 
@@ -54,3 +55,16 @@ def steal_since(start: tuple[int, int] | None, stat: Path = Path("/proc/stat")) 
     if start is None or now is None or now[1] <= start[1]:
         return None
     return (now[0] - start[0]) / (now[1] - start[1])
+
+
+def python_speed(seconds: float = 1.0) -> float:
+    """Thousands of a fixed pure-Python loop run a second on one thread, for ``seconds``:
+    a gauge of how fast the machine runs now. On a shared VM it moved by a factor of two
+    within an hour with no CPU reported stolen (session 21: 38 and 83), and every timing
+    moved with it; a benchmark that reports it before and after says which it ran in."""
+    began = time.perf_counter()
+    loops = 0
+    while time.perf_counter() - began < seconds:
+        sum(range(1000))
+        loops += 1
+    return loops / (time.perf_counter() - began) / 1000.0

@@ -235,8 +235,13 @@ def test_the_command_writes_its_report_chart_and_json(job: Path, tmp_path: Path)
     stolen = data["meta"]["cpu_steal"]
     assert set(stolen) == {"vima", "mlm_n"}
     assert all(v is None or 0.0 <= v <= 1.0 for v in stolen.values())
+    # and how fast the machine ran, before and after each method
+    speed = data["meta"]["python_speed_before_after"]
+    assert set(speed) == {"vima", "mlm_n"} and all(len(v) == 2 and min(v) > 0 for v in speed.values())
     text = (out / "bench_tasks.md").read_text()
-    assert "| CPU stolen by the hypervisor |" in text
+    assert "| CPU stolen by the hypervisor | machine speed before / after (k loops/s) |" in text
+    first = speed["mlm_n"]
+    assert f"| {first[0]:.1f} / {first[1]:.1f} |" in text
     assert "## The classifier's own label of the demo's video type" in text
     assert "| 1 simple manipulation |" in text and "(68%)" in text and "(96%)" in text
     assert "## Every job of a method" in text

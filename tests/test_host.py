@@ -1,10 +1,12 @@
-"""What the benchmarks record about their machine: the hypervisor's stolen CPU time."""
+"""What the benchmarks record about their machine: the hypervisor's stolen CPU time and
+how fast the machine runs."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
-from mlmd.host import cpu_ticks, steal_since
+from mlmd.host import cpu_ticks, python_speed, steal_since
 
 
 def _stat(path: Path, user: int, idle: int, steal: int) -> Path:
@@ -26,3 +28,13 @@ def test_unknown_where_there_is_no_proc_stat(tmp_path: Path) -> None:
     (tmp_path / "odd").write_text("intr 1 2 3\n")
     assert cpu_ticks(tmp_path / "odd") is None
     assert steal_since((0, 10**18)) is None  # no time has passed since that start
+
+
+def test_the_speed_gauge_runs_for_its_time_and_counts_loops() -> None:
+    began = time.perf_counter()
+    speed = python_speed(0.2)
+    took = time.perf_counter() - began
+    assert 0.2 <= took < 0.5
+    # a thousand additions in a loop: thousands to a hundred thousand a second on any CPU
+    # this runs on (an AMD EPYC: 38-83 thousand)
+    assert 1.0 < speed < 1000.0

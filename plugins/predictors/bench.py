@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from mlmd.host import cpu_ticks, machine_facts, steal_since
+from mlmd.host import cpu_ticks, machine_facts, python_speed, steal_since
 from mlmd.model import TASKS, video_type_of_task
 
 LIGHTINGS = ("bright", "dim")
@@ -528,8 +528,10 @@ def run(args: argparse.Namespace) -> int:
     paired: dict[str, list[JobResult]] = {}
     pair_label = list(args.paired)
     stolen: dict[str, float | None] = {}
+    speed: dict[str, list[float]] = {}
     for method in methods:
         other = None
+        speed[method] = [round(python_speed(), 1)]
         ticks = cpu_ticks()
         try:
             cell, data = method_cell(base, method, args, out)
@@ -568,11 +570,13 @@ def run(args: argparse.Namespace) -> int:
                 other.close()
         # the hypervisor's share of the CPU while this method ran: it moves every time
         stolen[method] = steal_since(ticks)
+        speed[method].append(round(python_speed(), 1))
 
     summary = summarise(results, tasks, lightings)
     meta = {
         "machine": machine_facts(),
         "cpu_steal": stolen,
+        "python_speed_before_after": speed,
         "jobs_per_task_and_lighting": args.jobs,
         "first_seed": args.seed,
         "cell": str(base),

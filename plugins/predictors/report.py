@@ -111,14 +111,17 @@ def write_markdown(
         lines += ["", "## Every job of a method: success and the whole job before execution", ""]
         lines += [
             "| method | jobs | success | before execution, median (ms) | 90th percentile (ms) "
-            "| CPU stolen by the hypervisor |"
+            "| CPU stolen by the hypervisor | machine speed before / after (k loops/s) |"
         ]
-        lines += ["|---|---|---|---|---|---|"]
+        lines += ["|---|---|---|---|---|---|---|"]
         stolen = meta.get("cpu_steal") or {}
+        speed = meta.get("python_speed_before_after") or {}
         for m, w in whole.items():
+            gauge = " / ".join(f"{v:.1f}" for v in speed.get(m, [])) or "-"
             lines.append(
                 f"| {METHOD_NAMES[m]} | {w['jobs']} | {_pct(w['success_rate'])} | "
-                f"{w['before_execution_ms']} | {w['before_execution_p90_ms']} | {_pct(stolen.get(m))} |"
+                f"{w['before_execution_ms']} | {w['before_execution_p90_ms']} | "
+                f"{_pct(stolen.get(m))} | {gauge} |"
             )
     lines += _readings_table(summary, methods, lightings, tasks)
     lines += _pairs_table(pairs or {})
