@@ -57,8 +57,11 @@ def test_bench_reports_accuracy_by_lighting_size_and_latency(weights, tmp_path, 
     lat = report["latency"]
     assert lat["runs"] == 3 and 0 < lat["decode_median_ms"] <= lat["median_ms"] * 2
     assert lat["cpu_steal"] is None or 0.0 <= lat["cpu_steal"] <= 1.0
+    before, after = lat["python_speed_before_after"]  # the machine's speed around the timing
+    assert before > 0 and after > 0
     assert "cores" in report["machine"] and report["views"] == 1
     out = capsys.readouterr().out
+    assert f"machine speed {before} / {after} k loops/s before / after" in out
     assert "MLM(S)" in out and "GFLOPs" in out
 
 

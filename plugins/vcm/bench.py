@@ -147,7 +147,7 @@ def latency(classifier, video: Path, runs: int) -> dict:
     """Median decode+inference time of one demo, and the two parts apart. Each run decodes
     the demo afresh (a job's decoded demo is cached for its other stages)."""
 
-    from mlmd.host import cpu_ticks, steal_since
+    from mlmd.host import cpu_ticks, python_speed, steal_since
     from mlmd.video import forget_decoded
 
     from .video import probe
@@ -157,6 +157,7 @@ def latency(classifier, video: Path, runs: int) -> dict:
         forget_decoded()
         classifier.probabilities(video)
     total, decode, infer = [], [], []
+    speed = [round(python_speed(), 1)]
     ticks = cpu_ticks()
     for _ in range(runs):
         forget_decoded()
@@ -183,6 +184,8 @@ def latency(classifier, video: Path, runs: int) -> dict:
         "decode_median_ms": ms(decode),
         "inference_median_ms": ms(infer),
         "cpu_steal": steal_since(ticks),  # the hypervisor's share of the CPU while timing
+        # how fast the machine ran, before and after (it moves by a factor of two unstolen)
+        "python_speed_before_after": [*speed, round(python_speed(), 1)],
     }
 
 
@@ -347,6 +350,11 @@ def format_report(report: dict) -> str:
             + (
                 f"; CPU stolen by the hypervisor: {lt['cpu_steal']:.0%}"
                 if lt.get("cpu_steal") is not None
+                else ""
+            )
+            + (
+                "; machine speed {} / {} k loops/s before / after".format(*lt["python_speed_before_after"])
+                if lt.get("python_speed_before_after")
                 else ""
             )
         )
