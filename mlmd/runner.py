@@ -429,14 +429,15 @@ class JobRunner:
         early = self._early.pop(job.job_id, None)
         if early is not None:
             scene, observed = early.result()  # saved already, beside CLASSIFY
+            saved = observed
         else:
             scene, observed = self._observe(job)
-            self._save_detections(job, scene, observed)
+            self._save_scene(job, scene)
+            saved = None
         if self._pauses_read(job):
-            read = self._read_pauses(observed, scene)
-            if read is not observed:
-                observed = read
-                self.store.save_stage(job.job_id, OBSERVED, observed)
+            observed = self._read_pauses(observed, scene)
+        if observed is not saved:  # each save once: what DETECT detected, pauses included
+            self._save_observed(job, observed)
         names = ", ".join(o.class_name for o in scene.objects) or "nothing"
         frames = len(observed.key_frames)
         data = {"objects": len(scene.objects), "key_frames": frames, "beside_classify": early is not None}
@@ -465,10 +466,6 @@ class JobRunner:
             scene_job = pool.submit(capture) if pool is not None else None
             observed = observe_demo(demo, detector, capture, False, pool, scene_ready)
         return scenes[0], observed
-
-    def _save_detections(self, job: JobRequest, scene: DetectedScene, observed: ObservedDemo) -> None:
-        self._save_scene(job, scene)
-        self._save_observed(job, observed)
 
     def _save_scene(self, job: JobRequest, scene: DetectedScene) -> None:
         self.store.save_stage(job.job_id, State.DETECT, scene)
@@ -514,7 +511,7 @@ class JobRunner:
         """``observed`` with its PAUSE frames detected (and so stored), for a reader of them."""
         read = self._read_pauses(observed, scene)
         if read is not observed:
-            self.store.save_stage(job.job_id, OBSERVED, read)
+            self._save_observed(job, read)
         return read
 
     def _read_pauses(self, observed: ObservedDemo, scene: DetectedScene) -> ObservedDemo:
