@@ -91,7 +91,17 @@ class SceneSource(Protocol):
 
 @runtime_checkable
 class DemoClassifier(Protocol):
-    """Classifies a demo into a video type and so a task (the paper's VCM)."""
+    """Classifies a demo into a video type and so a task (the paper's VCM).
+
+    A classifier that also reads the demo's START and END as the detector saw them says so
+    with ``reads_demo_objects = True`` (an attribute or property). The runner then calls
+    ``classify(demo, job, observed=...)``, where ``observed`` is a function returning the
+    demo's :class:`~mlmd.model.ObservedDemo` (START and END detected, PAUSE frames
+    unread), or None when they could not be detected; DETECT detects them beside CLASSIFY,
+    so the function may wait for them, and a classifier calls it after its own work. Where
+    they are not being detected (``jobs.detect_beside_classify`` false) no ``observed`` is
+    given, and the classifier classifies without them.
+    """
 
     def classify(self, demo: Demo, job: JobRequest) -> TaskLabel: ...
 

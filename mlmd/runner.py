@@ -247,6 +247,8 @@ class JobRunner:
         #: DETECT's label-free work, started beside CLASSIFY (see _observe_early)
         self._lookahead: ThreadPoolExecutor | None = None
         self._early: dict[str, Future[tuple[DetectedScene, ObservedDemo]]] = {}
+        #: START and END of each early observation, as soon as they are detected
+        self._early_seen: dict[str, Future[ObservedDemo]] = {}
         #: the prompt records being written beside EXECUTE (see _plan)
         self._records: dict[str, Future[None]] = {}
         self._lock = threading.Lock()
@@ -306,6 +308,7 @@ class JobRunner:
 
     def _transition(self, job: JobRequest, state: State, result: StepResult) -> State:
         new = self.journal.transition(job.job_id, state, result.outcome, result.detail, result.data)
+        self._early_seen.pop(job.job_id, None)  # CLASSIFY's alone
         if new != State.DETECT:
             self._early.pop(job.job_id, None)  # not going on to DETECT: its early work is dropped
         if new in TERMINAL:
@@ -410,7 +413,8 @@ class JobRunner:
             label = self._chosen_label(job.task_override, "job")
         else:
             demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
-            label = self.component("classifier").classify(demo, job)
+            classifier = self.component("classifier")
+            label = classifier.classify(demo, job, **self._demo_objects_for(classifier, job))
         if templates and label.task not in templates:
             raise StageError(f"task {label.task} has no task template; registered: {sorted(templates)}")
         self.store.save_stage(job.job_id, State.CLASSIFY, label)
@@ -418,6 +422,23 @@ class JobRunner:
         # an unsure label is settled at PROMPT, once the templates have read the demo
         said = f"{label.video_type}, {label.decided_by}, {label.confidence:.0%}"
         return StepResult(Outcome.OK, f"task {label.task} ({said})", data)
+
+    def _demo_objects_for(self, classifier: Any, job: JobRequest) -> dict[str, Any]:
+        """``classify``'s ``observed`` for a classifier that reads the demo's objects
+        (:class:`mlmd.components.DemoClassifier`) while they are detected beside it: the
+        early observation's, waited for when called. Its failure is DETECT's to report,
+        so the classifier is given None and classifies without them."""
+        seen = self._early_seen.pop(job.job_id, None)
+        if seen is None or not getattr(classifier, "reads_demo_objects", False):
+            return {}
+
+        def observed() -> ObservedDemo | None:
+            try:
+                return seen.result()
+            except Exception:
+                return None
+
+        return {"observed": observed}
 
     def _chosen_label(self, task: int, by: str) -> TaskLabel:
         """The label of a task chosen by the job or the operator, not by the classifier."""
@@ -485,11 +506,22 @@ class JobRunner:
             return
         if any(kind not in self.components for kind in STAGE_KINDS[State.DETECT]):
             return  # DETECT reports the missing component itself
-        self._early[job.job_id] = self._beside(self._observe_and_save, job)
+        seen: Future[ObservedDemo] = Future()
+        self._early_seen[job.job_id] = seen
+        self._early[job.job_id] = self._beside(self._observe_and_save, job, seen)
 
-    def _observe_and_save(self, job: JobRequest) -> tuple[DetectedScene, ObservedDemo]:
-        # the scene is written while START and END are detected, not after them
-        scene, observed = self._observe(job, lambda scene: self._save_scene(job, scene))
+    def _observe_and_save(
+        self, job: JobRequest, seen: Future[ObservedDemo]
+    ) -> tuple[DetectedScene, ObservedDemo]:
+        """:meth:`_observe`, saved; ``seen`` is given START and END as soon as they are
+        detected, before their save (a classifier reading them waits on it)."""
+        try:
+            # the scene is written while START and END are detected, not after them
+            scene, observed = self._observe(job, lambda scene: self._save_scene(job, scene))
+        except BaseException as exc:
+            seen.set_exception(exc)
+            raise
+        seen.set_result(observed)
         self._save_observed(job, observed)
         return scene, observed
 

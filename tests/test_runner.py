@@ -345,3 +345,51 @@ def test_a_prompt_record_that_cannot_be_written_is_said_when_the_job_has_execute
     assert (
         executed.from_state == State.EXECUTE and "the prompt record could not be written" in executed.detail
     )
+
+
+class ReadsObjects:
+    """A classifier that reads the demo's objects: what ``observed`` gave it, then the test
+    cell's label."""
+
+    reads_demo_objects = True
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.seen: list[object] = []
+
+    def classify(self, demo, job, observed=None):
+        self.seen.append("not given" if observed is None else observed())
+        return self.inner.classify(demo, job)
+
+
+@pytest.mark.parametrize("beside", [True, False])
+def test_a_classifier_reading_the_demos_objects_gets_start_and_end_as_detected(
+    with_testcell: None, tmp_path: Path, beside: bool
+) -> None:
+    runner = make_runner(tmp_path, detect_beside_classify=beside)
+    classifier = ReadsObjects(runner.components["classifier"])
+    runner.components["classifier"] = classifier
+    job = new_job(runner, task=2)
+    assert runner.run_to_rest(job) == State.DONE
+    (seen,) = classifier.seen
+    if not beside:
+        assert seen == "not given"  # nothing is detected beside it to wait for
+        return
+    assert [str(f.kind) for f in seen.key_frames] == ["start", "end"]  # PAUSE frames unread
+    # the test detector's cube and container in each
+    assert all({o.class_name for o in f.objects} == {"square", "white_container"} for f in seen.key_frames)
+    assert runner._early_seen == {}
+
+
+def test_a_failing_early_detection_leaves_the_classifier_without_objects_and_fails_detect(
+    with_testcell: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MLMD_TEST_FAIL", "DETECT")
+    runner = make_runner(tmp_path)
+    classifier = ReadsObjects(runner.components["classifier"])
+    runner.components["classifier"] = classifier
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.FAILED
+    assert classifier.seen == [None]  # classified without them: DETECT reports the failure
+    failed = runner.journal.transitions(job)[-1]
+    assert failed.from_state == State.DETECT and "DETECT told to fail" in failed.detail

@@ -33,7 +33,7 @@ from mlmd_plugins.vcm.train import (
     Bar,
     TrainSettings,
     add_changes_head,
-    fit_head,
+    fit_heads,
     train,
 )
 from mlmd_plugins.vcm.video import letterbox, probe, sample_indices
@@ -200,7 +200,7 @@ def test_with_too_few_validation_videos_to_fit_the_pool_the_head_learns_from_the
     train_items = [it for it in items if it.label != shown_only]
     val_items = [it for it in items if it.label == shown_only]
     assert len(val_items) < MIN_CALIBRATION_VIDEOS
-    head, _ = fit_head(train_items, val_items, seed=0, bar=Bar(False))
+    head = fit_heads(train_items, val_items, TrainSettings(), Bar(False)).changes
     with torch.inference_mode():
         features = np.stack([video_changes(it.path) for it in val_items])
         probs = torch.softmax(head(torch.from_numpy(features)), 1)
@@ -209,7 +209,7 @@ def test_with_too_few_validation_videos_to_fit_the_pool_the_head_learns_from_the
     assert float(probs[:, shown_only].mean()) > 0.95
     # with enough of them to fit the pool on, they are the pool's alone: the head never saw the type
     enough = val_items * (MIN_CALIBRATION_VIDEOS // len(val_items) + 1)
-    head, _ = fit_head(train_items, enough, seed=0, bar=Bar(False))
+    head = fit_heads(train_items, enough, TrainSettings(), Bar(False)).changes
     with torch.inference_mode():
         assert (head(torch.from_numpy(features)).argmax(1) != shown_only).all()
 

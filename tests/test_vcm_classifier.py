@@ -164,7 +164,7 @@ def test_activation_runs_the_network_before_the_first_job(run, tmp_path, monkeyp
     clips = []
     real = clf.probabilities_of
     monkeypatch.setattr(
-        clf, "probabilities_of", lambda clip, changes=None: clips.append(clip.shape) or real(clip, changes)
+        clf, "probabilities_of", lambda clip, *rest: clips.append(clip.shape) or real(clip, *rest)
     )
     clf.activate()
     cfg = clf.loaded.config

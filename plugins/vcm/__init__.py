@@ -133,6 +133,14 @@ def setup_train(parser: argparse.ArgumentParser) -> None:
         "at 10 demos a type five were 0.1-0.6 points more accurate than one, session 18)",
     )
     parser.add_argument(
+        "--cell",
+        type=Path,
+        default=None,
+        help="also fit a head on the demos' objects, START and END read by this cell config's "
+        "detector (the cell whose camera recorded them: for renders of "
+        "plugins/vcm/weights/render_cell_320.yaml, that file)",
+    )
+    parser.add_argument(
         "--base",
         type=Path,
         default=None,
@@ -180,6 +188,7 @@ def settings_from_args(args: argparse.Namespace, num_classes: int = 5):
         changes=not args.no_changes and not args.pretrain,
         place_scales=_place_scales(args),
         head_members=_head_members(args),
+        objects_cell=str(args.cell or ""),
     )
 
 
@@ -238,9 +247,16 @@ def run_train(args: argparse.Namespace) -> int:
     heads = None
     try:
         command = "mlmd train vcm " + " ".join(shlex.quote(a) for a in sys.argv[3:] if a != "--finish")
-        for flag, given in (("--place-scales", args.place_scales), ("--head-members", args.head_members)):
+        heads_flags = (
+            ("--place-scales", args.place_scales),
+            ("--head-members", args.head_members),
+            ("--cell", args.cell),
+        )
+        for flag, given in heads_flags:
             if given and (args.pretrain or args.no_changes):
-                raise ValueError(f"{flag} sets the changes head: --pretrain and --no-changes fit none")
+                raise ValueError(
+                    f"{flag} sets the heads beside the network: --pretrain and --no-changes fit none"
+                )
         if args.base is not None:
             if args.pretrain or args.no_changes:
                 raise ValueError("--base adds a changes head; it cannot go with --pretrain or --no-changes")
@@ -259,6 +275,7 @@ def run_train(args: argparse.Namespace) -> int:
                 not args.quiet,
                 _place_scales(args),
                 _head_members(args),
+                str(args.cell or ""),
             )
             return _said(metrics, tr, val, args.out)
         if args.pretrain:

@@ -6,6 +6,9 @@ held-out folder-per-class set (every video of it, bright and dim reported apart)
 Latency is decode plus inference of one ~5 s demo, the median of ``--runs`` runs after
 warm-up, on ``--threads`` threads; for weights with a changes head (:mod:`.changes`) the
 decode part is the whole demo's, at 10 samples a second, and the reading of its changes.
+With ``--cell`` and weights with an objects head (:mod:`.objects`), the demo's START and
+END are detected by that cell's detector as a job detects them, on another thread beside
+the network, and the latency includes the wait for them.
 torch is imported inside the functions so that building the CLI stays fast.
 """
 
@@ -17,6 +20,9 @@ import statistics
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack, nullcontext
+from functools import partial
 from pathlib import Path
 
 PAPER = {"parameters": 121.4e6, "flops": 590e9, "latency_ms": [352.2, 643.4], "gpu": "NVIDIA 3060Ti"}
@@ -56,6 +62,15 @@ def setup_bench(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--threshold", type=float, default=0.6, help="the cell's jobs.min_task_confidence, for the hold rate"
     )
+    parser.add_argument(
+        "--cell",
+        type=Path,
+        default=None,
+        help="read the demos' objects with this cell config's detector, as a job does, for weights "
+        "with an objects head (the cell whose camera recorded the test set: for renders of "
+        "plugins/vcm/weights/render_cell_320.yaml, that file); without it they are classified "
+        "without their objects",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
     parser.add_argument("--quiet", action="store_true")
 
@@ -69,29 +84,17 @@ def machine() -> dict:
     return machine_facts(torch=torch.__version__)
 
 
-def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6) -> dict:
-    """Classify every test video through the deployed path (decode + inference)."""
+def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6, reader=None) -> dict:
+    """Classify every test video through the deployed path (decode + inference); with an
+    :class:`.objects.ObjectReader`, its START and END detected as a job detects them."""
     import numpy as np
     import torch
 
     from mlmd.model import VIDEO_TYPES
 
     from .train import evaluation
-    from .video import probe
 
-    logits_like, labels, lighting, rates = [], [], [], []
-    for k, it in enumerate(items):
-        probs = classifier.probabilities(it.path)
-        # log of the calibrated probabilities: evaluation() re-applies T = 1 to them
-        logits_like.append([np.log(max(probs[v], 1e-12)) for v in VIDEO_TYPES])
-        labels.append(it.label)
-        lighting.append(it.lighting)
-        rates.append(probe(it.path)[1])
-        if progress:
-            sys.stderr.write(f"\rtest {k + 1}/{len(items)}")
-            sys.stderr.flush()
-    if progress:
-        sys.stderr.write("\n")
+    logits_like, labels, lighting, rates = _classified(classifier, items, progress, reader)
     res = evaluation(torch.tensor(logits_like), np.array(labels), 1.0, lighting)
     for cond in sorted(set(lighting)):
         m = np.array(lighting) == cond
@@ -113,6 +116,33 @@ def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6) -
     res["threshold_sweep"] = threshold_sweep(conf, right)
     # ECE and NLL here are of the calibrated probabilities (the *_calibrated keys repeat them)
     return res
+
+
+def _classified(classifier, items, progress: bool, reader) -> tuple[list, list, list, list]:
+    """(log-probabilities, labels, lighting, frame rates) of the test videos."""
+    import numpy as np
+
+    from mlmd.model import VIDEO_TYPES
+    from mlmd.runner import detecting
+
+    from .video import probe
+
+    logits_like, labels, lighting, rates = [], [], [], []
+    with detecting(reader.detector) if reader is not None else nullcontext() as pool:
+        for k, it in enumerate(items):
+            observed = None if reader is None else partial(reader.observe, it.path, pool)
+            probs = classifier.probabilities(it.path, observed=observed)
+            # log of the calibrated probabilities: evaluation() re-applies T = 1 to them
+            logits_like.append([np.log(max(probs[v], 1e-12)) for v in VIDEO_TYPES])
+            labels.append(it.label)
+            lighting.append(it.lighting)
+            rates.append(probe(it.path)[1])
+            if progress:
+                sys.stderr.write(f"\rtest {k + 1}/{len(items)}")
+                sys.stderr.flush()
+    if progress:
+        sys.stderr.write("\n")
+    return logits_like, labels, lighting, rates
 
 
 def by_frame_rate(fps: Sequence[float], right: Sequence[bool]) -> dict[str, dict]:
@@ -143,36 +173,57 @@ def threshold_sweep(confidence, right, thresholds=SWEEP) -> list[dict]:
     return rows
 
 
-def latency(classifier, video: Path, runs: int) -> dict:
+def latency(classifier, video: Path, runs: int, reader=None) -> dict:
     """Median decode+inference time of one demo, and the two parts apart. Each run decodes
-    the demo afresh (a job's decoded demo is cached for its other stages)."""
+    the demo afresh (a job's decoded demo is cached for its other stages). With an
+    :class:`.objects.ObjectReader` its START and END are detected on a second thread, as
+    DETECT detects them beside CLASSIFY, and each run waits for them; their detection's
+    own time is reported apart."""
 
     from mlmd.host import cpu_ticks, python_speed, steal_since
+    from mlmd.runner import detecting
     from mlmd.video import forget_decoded
 
     from .video import probe
 
     count, fps = probe(video)
-    for _ in range(3):
-        forget_decoded()
-        classifier.probabilities(video)
-    total, decode, infer = [], [], []
-    speed = [round(python_speed(), 1)]
-    ticks = cpu_ticks()
-    for _ in range(runs):
-        forget_decoded()
-        t0 = time.perf_counter()
-        classifier.probabilities(video)
-        total.append(time.perf_counter() - t0)
-        forget_decoded()
-        t0 = time.perf_counter()
-        inputs = classifier.inputs(video)  # the clip (and the demo's changes, if read)
-        t1 = time.perf_counter()
-        classifier.probabilities_of(*inputs)  # normalisation, every test-time view, softmax
-        t2 = time.perf_counter()
-        decode.append(t1 - t0)
-        infer.append(t2 - t1)
-    ms = lambda xs: round(1000 * statistics.median(xs), 1)  # noqa: E731
+    total, decode, infer, objects = [], [], [], []
+    lookahead = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lookahead")
+
+    def detected(pool) -> object:
+        began = time.perf_counter()
+        seen = reader.observe(video, pool)
+        objects.append(time.perf_counter() - began)
+        return seen
+
+    def classified(pool) -> None:
+        if reader is None:
+            classifier.probabilities(video)
+            return
+        seen = lookahead.submit(detected, pool)
+        classifier.probabilities(video, observed=seen.result)
+
+    with lookahead, detecting(reader.detector) if reader is not None else nullcontext() as pool:
+        for _ in range(3):
+            forget_decoded()
+            classified(pool)
+        objects.clear()
+        speed = [round(python_speed(), 1)]
+        ticks = cpu_ticks()
+        for _ in range(runs):
+            forget_decoded()
+            t0 = time.perf_counter()
+            classified(pool)
+            total.append(time.perf_counter() - t0)
+            forget_decoded()
+            t0 = time.perf_counter()
+            inputs = classifier.inputs(video)  # the clip (and the demo's changes, if read)
+            t1 = time.perf_counter()
+            classifier.probabilities_of(*inputs)  # normalisation, every test-time view, softmax
+            t2 = time.perf_counter()
+            decode.append(t1 - t0)
+            infer.append(t2 - t1)
+    ms = lambda xs: round(1000 * statistics.median(xs), 1) if xs else None  # noqa: E731
     return {
         "video": str(video),
         "duration_s": round(count / fps, 2) if fps else None,
@@ -183,6 +234,8 @@ def latency(classifier, video: Path, runs: int) -> dict:
         "p90_ms": round(1000 * sorted(total)[int(0.9 * (len(total) - 1))], 1),
         "decode_median_ms": ms(decode),
         "inference_median_ms": ms(infer),
+        # START and END detected beside the rest (None: not read)
+        "objects_median_ms": ms(objects),
         "cpu_steal": steal_since(ticks),  # the hypervisor's share of the CPU while timing
         # how fast the machine ran, before and after (it moves by a factor of two unstolen)
         "python_speed_before_after": [*speed, round(python_speed(), 1)],
@@ -205,18 +258,26 @@ def _nearest_5s(items) -> Path:
     return best
 
 
+def _for(classifier, reader):
+    """The reader for a classifier that reads the demo's objects, else None."""
+    return reader if classifier.reads_demo_objects else None
+
+
 def run_bench(args: argparse.Namespace) -> int:
     from mlmd.components import StageError
+    from mlmd.config import ConfigError
 
     from . import training_items
     from .changes import count_head_flops
     from .classifier import VcmClassifier, resolved_precision
     from .dataset import scan
     from .model import TimeSformer, count_flops, count_parameters
+    from .objects import ObjectReader
     from .ship import sha256
     from .train import TrainSettings, train
 
     try:
+        stack = ExitStack()
         test_items = scan(args.test)
         regimes = [r.strip().upper() for r in args.regimes.split(",") if r.strip()]
         bad = [r for r in regimes if r not in REGIMES]
@@ -234,6 +295,8 @@ def run_bench(args: argparse.Namespace) -> int:
         if len(test_items) < 300:
             print(f"mlmd bench vcm: warning: {len(test_items)} test videos, fewer than 300", file=sys.stderr)
         last_classifier = None
+        reader = stack.enter_context(ObjectReader(args.cell)) if args.cell is not None else None
+        report["objects_cell"] = None if args.cell is None else str(args.cell)
         for r in regimes:
             weights = getattr(args, f"weights_{r.lower()}")
             entry: dict = {"videos_per_type": REGIMES[r]}
@@ -265,7 +328,14 @@ def run_bench(args: argparse.Namespace) -> int:
             entry["temperature"] = clf.loaded.temperature
             head = clf.loaded.changes
             entry["place_scales"] = None if head is None else list(head.place_scales)
-            entry["test"] = evaluate(clf, test_items, progress=not args.quiet, threshold=args.threshold)
+            entry["objects_read"] = reader is not None and clf.reads_demo_objects
+            if clf.reads_demo_objects and reader is None:
+                print(
+                    f"mlmd bench vcm: regime {r}: its weights read the demo's objects; without --cell "
+                    "they are classified without them",
+                    file=sys.stderr,
+                )
+            entry["test"] = evaluate(clf, test_items, not args.quiet, args.threshold, _for(clf, reader))
             report["regimes"][r] = entry
             last_classifier = clf
         if last_classifier is not None:
@@ -282,11 +352,18 @@ def run_bench(args: argparse.Namespace) -> int:
                     "flops": count_head_flops(loaded.changes),
                     "place_scales": list(loaded.changes.place_scales),
                 }
+            if loaded.objects is not None:
+                report["model"]["objects_head"] = {
+                    "parameters": count_parameters(loaded.objects),
+                    "flops": count_head_flops(loaded.objects),
+                }
             video = args.latency_video or _nearest_5s(test_items)
-            report["latency"] = latency(last_classifier, video, args.runs)
-    except (StageError, ValueError) as exc:
+            report["latency"] = latency(last_classifier, video, args.runs, _for(last_classifier, reader))
+    except (StageError, ValueError, ConfigError) as exc:
         print(f"mlmd bench vcm: {exc}", file=sys.stderr)
         return 2
+    finally:
+        stack.close()
     print(format_report(report))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -308,7 +385,8 @@ def format_report(report: dict) -> str:
         t = e["test"]
         by_light = ", ".join(f"{k[9:]} {v:.1%}" for k, v in t.items() if k.startswith("accuracy_"))
         head = f"MLM({r}) {e['videos_per_type']}/type: accuracy {t['accuracy']:.1%}"
-        lines.append(f"{head} ({by_light}), ECE {t['ece']:.3f}")
+        read = ", its objects read" if e.get("objects_read") else ""
+        lines.append(f"{head} ({by_light}), ECE {t['ece']:.3f}{read}")
         if t.get("not_held_accuracy") is not None:
             held, rest, wrong = t["held_for_operator"], t["not_held_accuracy"], t["wrong_and_not_held"]
             lines.append(
@@ -342,11 +420,20 @@ def format_report(report: dict) -> str:
         if "changes_head" in m:
             c = m["changes_head"]
             lines.append(f"  changes head beside it: {c['parameters']} parameters, {c['flops']} FLOPs")
+        if "objects_head" in m:
+            o = m["objects_head"]
+            lines.append(f"  objects head beside it: {o['parameters']} parameters, {o['flops']} FLOPs")
     if "latency" in report:
         lt = report["latency"]
         lines.append(
             f"latency: {lt['median_ms']} ms median (decode {lt['decode_median_ms']}, inference "
-            f"{lt['inference_median_ms']}) for a {lt['duration_s']} s demo, {lt['runs']} runs"
+            f"{lt['inference_median_ms']}"
+            + (
+                f"; START and END detected beside them {lt['objects_median_ms']}"
+                if lt.get("objects_median_ms") is not None
+                else ""
+            )
+            + f") for a {lt['duration_s']} s demo, {lt['runs']} runs"
             + (
                 f"; CPU stolen by the hypervisor: {lt['cpu_steal']:.0%}"
                 if lt.get("cpu_steal") is not None

@@ -189,10 +189,42 @@ def changed_regions(a: np.ndarray, b: np.ndarray) -> int:
     return len(_regions(np.abs(a - b) > change_level(a))[1])
 
 
-class ChangesHead(nn.Module):
+class MemberAverage(nn.Module):
+    """A head on a fixed number of features: standardised by the training set's statistics,
+    then the average of ``members`` small MLPs' probabilities, each fitted from its own seed
+    (:func:`fit_members`). Its output is log-probabilities when it has several members, the
+    one MLP's logits when it has one (the same after a softmax)."""
+
+    def __init__(
+        self,
+        features: int,
+        classes: int,
+        mean: np.ndarray | None = None,
+        std: np.ndarray | None = None,
+        members: int = 1,
+    ) -> None:
+        super().__init__()
+        if members < 1:
+            raise ValueError(f"a head needs at least one member, not {members}")
+        self.register_buffer("mean", torch.zeros(features) if mean is None else torch.as_tensor(mean).float())
+        self.register_buffer("std", torch.ones(features) if std is None else torch.as_tensor(std).float())
+        self.nets = nn.ModuleList(member_net(features, classes) for _ in range(members))
+
+    @property
+    def members(self) -> int:
+        return len(self.nets)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        x = (features - self.mean) / self.std
+        if self.members == 1:
+            return self.nets[0](x)
+        log_p = torch.stack([F.log_softmax(net(x), dim=-1) for net in self.nets])
+        return torch.logsumexp(log_p, dim=0) - math.log(self.members)
+
+
+class ChangesHead(MemberAverage):
     """Video-type log-probabilities from a demo's change features, START and END read at
-    ``place_scales`` (what :meth:`read` computes): the average of ``members`` small MLPs'
-    probabilities, each fitted from its own seed."""
+    ``place_scales`` (what :meth:`read` computes)."""
 
     def __init__(
         self,
@@ -202,18 +234,9 @@ class ChangesHead(nn.Module):
         std: np.ndarray | None = None,
         members: int = 1,
     ) -> None:
-        super().__init__()
-        if members < 1:
-            raise ValueError(f"a changes head needs at least one member, not {members}")
-        self.place_scales = checked_scales(place_scales)
-        n = self.features
-        self.register_buffer("mean", torch.zeros(n) if mean is None else torch.as_tensor(mean).float())
-        self.register_buffer("std", torch.ones(n) if std is None else torch.as_tensor(std).float())
-        self.nets = nn.ModuleList(member_net(n, classes) for _ in range(members))
-
-    @property
-    def members(self) -> int:
-        return len(self.nets)
+        scales = checked_scales(place_scales)
+        super().__init__(feature_count(scales), classes, mean, std, members)
+        self.place_scales = scales
 
     @property
     def features(self) -> int:
@@ -224,16 +247,9 @@ class ChangesHead(nn.Module):
         """The head's input from a decoded demo."""
         return demo_changes(demo, self.place_scales)
 
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        x = (features - self.mean) / self.std
-        if self.members == 1:
-            return self.nets[0](x)
-        log_p = torch.stack([F.log_softmax(net(x), dim=-1) for net in self.nets])
-        return torch.logsumexp(log_p, dim=0) - math.log(self.members)
-
 
 def member_net(features: int, classes: int) -> nn.Module:
-    """One member of a :class:`ChangesHead`: a one-hidden-layer MLP."""
+    """One member of a head: a one-hidden-layer MLP."""
     return nn.Sequential(nn.Linear(features, HIDDEN), nn.GELU(), nn.Dropout(0.2), nn.Linear(HIDDEN, classes))
 
 
@@ -253,20 +269,38 @@ def fit_changes_head(
 
     ``label_smoothing`` caps how sure the head can be; see :func:`.train.fit_head` for
     when it is 0."""
-    x = torch.as_tensor(np.asarray(features, np.float32))
+    x = np.asarray(features, np.float32)
     if x.ndim != 2 or x.shape[1] != feature_count(place_scales):
         raise ValueError(
             f"features of shape {tuple(x.shape)}: expected (N, {feature_count(place_scales)}) "
             f"for START and END read at {tuple(place_scales)} px"
         )
+    head = ChangesHead(classes, place_scales, members=members)
+    return fit_members(head, x, labels, seed, steps, label_smoothing)
+
+
+def fit_members(
+    head: MemberAverage,
+    features: np.ndarray,
+    labels: Sequence[int],
+    seed: int,
+    steps: int = 600,
+    label_smoothing: float = LABEL_SMOOTHING,
+) -> MemberAverage:
+    """``head`` (its member count and classes set) fitted on (N, F) features: its
+    standardisation from them, then each member, full batch, member ``i`` from seed
+    ``seed + i``. Returned in eval mode."""
+    x = torch.as_tensor(np.asarray(features, np.float32))
     y = torch.as_tensor(np.asarray(labels, np.int64))
     std = x.std(0)
     # a feature the training demos never varied (a region count none of them had) is
     # not scaled up: standardised by its ~0 spread, a demo that has it read as certain
     std = torch.where(std > 1e-6, std + 1e-3, torch.ones_like(std))
-    head = ChangesHead(classes, place_scales, x.mean(0).numpy(), std.numpy(), members)
+    head.mean.copy_(x.mean(0))
+    head.std.copy_(std)
     z = (x - head.mean) / head.std
-    for i in range(members):
+    classes = head.nets[0][-1].out_features
+    for i in range(head.members):
         torch.manual_seed(seed + i)
         net = member_net(z.shape[1], classes)
         # weight decay 0.1: a head fitted on 40 demos (10 a type) generalised better than at 0.01
@@ -281,17 +315,32 @@ def fit_changes_head(
 
 
 def fused_logits(
-    network_log_p: torch.Tensor, head_logits: torch.Tensor, weights: tuple[float, float] = (1.0, 1.0)
+    network_log_p: torch.Tensor,
+    head_logits: torch.Tensor,
+    weights: tuple[float, float] = (1.0, 1.0),
+    objects_logits: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The two experts' weighted product as logits: the network's calibrated
-    log-probabilities and the head's, times ``weights`` (network, head)."""
-    return weights[0] * network_log_p + weights[1] * F.log_softmax(head_logits, dim=-1)
+    log-probabilities and the demo's reading (:func:`demo_reading`), times ``weights``
+    (network, reading)."""
+    return weights[0] * network_log_p + weights[1] * demo_reading(head_logits, objects_logits)
 
 
-def count_head_flops(head: ChangesHead) -> int:
+def demo_reading(head_logits: torch.Tensor, objects_logits: torch.Tensor | None = None) -> torch.Tensor:
+    """The second expert's log-probabilities: the changes head's, or with the demo's
+    objects read (:mod:`.objects`) the average of its and the objects head's. Averaged, the
+    two heads are one expert, so the pool stays one of two whose weights 40 validation
+    videos can fit."""
+    reading = F.log_softmax(head_logits, dim=-1)
+    if objects_logits is None:
+        return reading
+    return (reading + F.log_softmax(objects_logits, dim=-1)) / 2
+
+
+def count_head_flops(head: MemberAverage) -> int:
     """The head's FLOPs, a multiply-add counted as two as :func:`.model.count_flops` does
     (standardising; each member's hidden layer, its GELU and output layer; the average)."""
-    n, classes = head.features, head.nets[0][-1].out_features
+    n, classes = head.mean.numel(), head.nets[0][-1].out_features
     member = 2 * n * HIDDEN + 8 * HIDDEN + 2 * HIDDEN * classes
     average = 0 if head.members == 1 else 4 * head.members * classes
     return 2 * n + head.members * member + average

@@ -26,7 +26,7 @@ probabilities of all five video types.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -35,12 +35,13 @@ import numpy as np
 
 from mlmd.components import Component, ComponentContext, StageError
 from mlmd.config import ConfigError
-from mlmd.model import VIDEO_TYPES, Demo, JobRequest, TaskLabel, task_of_video_type
+from mlmd.model import VIDEO_TYPES, Demo, JobRequest, ObservedDemo, TaskLabel, task_of_video_type
 
 if TYPE_CHECKING:  # torch is imported only when a classifier is configured
     from mlmd.video import DecodedDemo
 
     from .changes import ChangesHead
+    from .objects import ObjectsHead
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "vcm.pt"
 #: what a network can be run or trained in; the classifier also takes ``auto``
@@ -81,6 +82,10 @@ class LoadedModel:
     #: fused output; None: the TimeSformer alone
     changes: ChangesHead | None = None
     pool_weights: tuple[float, float] = (1.0, 1.0)
+    #: the demo's objects head (:mod:`.objects`) and the weights (network, the two heads'
+    #: average) of the output fused with it; None: the demo's objects are not read
+    objects: ObjectsHead | None = None
+    objects_pool_weights: tuple[float, float] = (1.0, 1.0)
 
 
 def load_weights(path: Path, head: bool = True) -> LoadedModel:
@@ -99,8 +104,11 @@ def load_weights(path: Path, head: bool = True) -> LoadedModel:
         model = TimeSformer(cfg)
         model.load_state_dict(data["state_dict"])
         changes, pool_weights = None, (1.0, 1.0)
+        objects, objects_weights = None, (1.0, 1.0)
         if head and data.get("changes") is not None:
             changes, pool_weights = _changes_head(path, data["changes"], cfg.num_classes)
+            if data.get("objects") is not None:
+                objects, objects_weights = _objects_head(path, data["objects"], cfg.num_classes)
     except ConfigError:
         raise
     except Exception as exc:
@@ -124,7 +132,29 @@ def load_weights(path: Path, head: bool = True) -> LoadedModel:
         str(data.get("normalisation", "clip")),
         changes,
         pool_weights,
+        objects,
+        objects_weights,
     )
+
+
+def _objects_head(path: Path, saved: dict, classes: int) -> tuple[ObjectsHead, tuple[float, float]]:
+    """The objects head of a weights file and the pool weights of the output fused with it;
+    ConfigError when it reads other features than this mlmd computes."""
+    from .objects import OBJECT_FEATURES, ObjectsHead
+
+    if saved.get("features") != OBJECT_FEATURES:
+        raise ConfigError(
+            path,
+            "stages.classifier.settings.weights",
+            f"its objects head reads {saved.get('features')} numbers of a demo's objects, this mlmd "
+            f"computes {OBJECT_FEATURES}: fit a new one with "
+            f"'mlmd train vcm DATA --base {path} --cell CELL ...'",
+        )
+    head = ObjectsHead(classes, members=int(saved["members"]))
+    head.load_state_dict(saved["state_dict"])
+    head.eval()
+    a, b = saved["pool_weights"]
+    return head, (float(a), float(b))
 
 
 def _changes_head(path: Path, saved: dict, classes: int) -> tuple[ChangesHead, tuple[float, float]]:
@@ -230,11 +260,15 @@ class VcmClassifier(Component):
         assert self.loaded is not None
         cfg = self.loaded.config
         blank = np.zeros((cfg.frames, cfg.image_size, cfg.image_size, 3), np.uint8)
-        still = None
+        still = objects = None
         if self.loaded.changes is not None:
             still = np.zeros(self.loaded.changes.features, np.float32)
+        if self.loaded.objects is not None:
+            from .objects import OBJECT_FEATURES
+
+            objects = np.zeros(OBJECT_FEATURES, np.float32)
         for _ in range(WARM_UP_PASSES):
-            self.probabilities_of(blank, still)
+            self.probabilities_of(blank, still, objects)
 
     def _clip_of(self, decoded: DecodedDemo) -> np.ndarray:
         """The clip from the demo as the core decodes it once for all stages
@@ -273,9 +307,41 @@ class VcmClassifier(Component):
             video, sample_indices(count, cfg.frames, ends=cfg.keeps_ends), cfg.image_size
         ), None
 
-    def probabilities(self, video: Path, frame_count: int | None = None) -> dict[str, float]:
-        """Calibrated probability of each of the five video types for one video."""
-        return self.probabilities_of(*self.inputs(video, frame_count))
+    def probabilities(
+        self,
+        video: Path,
+        frame_count: int | None = None,
+        observed: Callable[[], ObservedDemo | None] | None = None,
+    ) -> dict[str, float]:
+        """Calibrated probability of each of the five video types for one video; with
+        ``observed``, as :meth:`classify` takes it, its objects are read too."""
+        if self._loaded().changes is None:
+            return self.probabilities_of(*self.inputs(video, frame_count))
+        from mlmd.video import decode
+
+        return self._read(decode(video), observed)
+
+    def _read(
+        self, decoded: DecodedDemo, observed: Callable[[], ObservedDemo | None] | None
+    ) -> dict[str, float]:
+        """The probabilities of a decoded demo: the network first, the demo's changes
+        after (in a job the key-frame finder, beside CLASSIFY, shrinks the samples they are
+        read from meanwhile), its objects last, as they are detected beside it too."""
+        p = self._network(self._clip_of(decoded))
+        changes = self._changes_of(decoded)
+        objects = None
+        if observed is not None and self._loaded().objects is not None:
+            from .objects import demo_objects
+
+            seen = observed()
+            objects = None if seen is None else demo_objects(seen)
+        return self._fused(p, changes, objects)
+
+    @property
+    def reads_demo_objects(self) -> bool:
+        """Whether these weights read the demo's START and END as detected: the runner then
+        hands them to :meth:`classify` (see :class:`mlmd.components.DemoClassifier`)."""
+        return self._loaded().objects is not None
 
     def _loaded(self) -> LoadedModel:
         if self.loaded is None:
@@ -283,10 +349,13 @@ class VcmClassifier(Component):
         assert self.loaded is not None
         return self.loaded
 
-    def probabilities_of(self, clip: np.ndarray, changes: np.ndarray | None = None) -> dict[str, float]:
+    def probabilities_of(
+        self, clip: np.ndarray, changes: np.ndarray | None = None, objects: np.ndarray | None = None
+    ) -> dict[str, float]:
         """Calibrated probabilities for a clip already sampled: uint8 (frames, size, size, 3),
-        and the demo's change features for weights with a changes head."""
-        return self._fused(self._network(clip), changes)
+        the demo's change features for weights with a changes head, and its objects'
+        features where they were read (None: the output without them)."""
+        return self._fused(self._network(clip), changes, objects)
 
     def _network(self, clip: np.ndarray):
         """The network's calibrated probabilities (a tensor), every test-time view averaged."""
@@ -302,9 +371,10 @@ class VcmClassifier(Component):
         with torch.inference_mode():
             return torch.softmax(loaded.model(x) / loaded.temperature, dim=1).mean(dim=0)
 
-    def _fused(self, p, changes: np.ndarray | None) -> dict[str, float]:
+    def _fused(self, p, changes: np.ndarray | None, objects: np.ndarray | None = None) -> dict[str, float]:
         """The network's probabilities ``p`` fused with the changes head's (when the weights
-        have one), as a dict over the video types."""
+        have one) and the objects head's (when they have one and ``objects`` were read),
+        as a dict over the video types."""
         import torch
 
         loaded = self._loaded()
@@ -313,23 +383,27 @@ class VcmClassifier(Component):
                 raise StageError("vcm: these weights read the demo's changes, and none were given")
             from .changes import fused_logits
 
+            def row(values: np.ndarray) -> torch.Tensor:
+                return torch.from_numpy(np.asarray(values, np.float32)).unsqueeze(0)
+
             with torch.inference_mode():
-                head = loaded.changes(torch.from_numpy(np.asarray(changes, np.float32)).unsqueeze(0))[0]
-                fused = fused_logits(torch.log(p.clamp_min(1e-12)), head, loaded.pool_weights)
+                head = loaded.changes(row(changes))[0]
+                weights, objects_logits = loaded.pool_weights, None
+                if loaded.objects is not None and objects is not None:
+                    weights, objects_logits = loaded.objects_pool_weights, loaded.objects(row(objects))[0]
+                fused = fused_logits(torch.log(p.clamp_min(1e-12)), head, weights, objects_logits)
                 p = torch.softmax(fused, dim=0)
         probs = {vt: 0.0 for vt in VIDEO_TYPES}
         for name, value in zip(loaded.classes, p.double().numpy(), strict=True):
             probs[name] = float(value)
         return probs
 
-    def classify(self, demo: Demo, job: JobRequest) -> TaskLabel:
+    def classify(
+        self, demo: Demo, job: JobRequest, observed: Callable[[], ObservedDemo | None] | None = None
+    ) -> TaskLabel:
         from mlmd.video import decode
 
-        # the network first, the demo's changes after: in a job the key-frame finder,
-        # beside CLASSIFY, shrinks the samples the changes are read from meanwhile
-        decoded = decode(demo.video)
-        p = self._network(self._clip_of(decoded))
-        probs = self._fused(p, self._changes_of(decoded))
+        probs = self._read(decode(demo.video), observed)
         video_type = max(probs, key=probs.__getitem__)
         try:
             task = task_of_video_type(video_type, job)

@@ -42,6 +42,7 @@ from .changes import (
     PLACE_SCALES,
     ChangesHead,
     count_head_flops,
+    demo_reading,
     feature_count,
     fit_changes_head,
     fused_logits,
@@ -58,6 +59,7 @@ from .dataset import (
     train_indices,
 )
 from .model import TimeSformer, VcmConfig, count_flops, count_parameters
+from .objects import OBJECT_FEATURES, ObjectReader, ObjectsHead, fit_objects_head
 from .pretraining import backbone_record, head_accuracies, load_backbone, multi_head_loss, save_backbone
 from .report import confusion_matrix, per_class_recall, write_confusion_png
 from .video import normalise
@@ -124,6 +126,9 @@ class TrainSettings:
     place_scales: tuple[int, ...] = PLACE_SCALES
     #: how many MLPs the changes head averages (:data:`.changes.MEMBERS`)
     head_members: int = MEMBERS
+    #: a cell config whose detector reads the demos' START and END (:mod:`.objects`): an
+    #: objects head is fitted beside the changes head; "" for none
+    objects_cell: str = ""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -427,50 +432,71 @@ def train(
                 f"not fitted: {len(val_clips)} validation videos, fewer than {MIN_CALIBRATION_VIDEOS}"
             )
     metrics["temperature"] = temperature
-    head, val_changes = (
-        fit_head(train_items, val_items, settings.seed, bar, settings.place_scales, settings.head_members)
-        if settings.changes
-        else (None, None)
-    )
-    return _export_classifier(
-        model, settings, temperature, head, val_items, logits, out, metrics, val_changes
-    )
+    heads = fit_heads(train_items, val_items, settings, bar) if settings.changes else None
+    return _export_classifier(model, settings, temperature, heads, val_items, logits, out, metrics)
 
 
-def fit_head(
-    train_items: Sequence[VideoItem],
-    val_items: Sequence[VideoItem],
-    seed: int,
-    bar: Bar,
-    place_scales: Sequence[int] = PLACE_SCALES,
-    members: int = MEMBERS,
-) -> tuple[ChangesHead, np.ndarray]:
-    """The demo's changes head, and the validation videos' features (each video is decoded
-    once: they serve the fit or the pool, and the validation).
+@dataclass
+class FittedHeads:
+    """The heads fitted beside a network, and the validation videos' inputs to them."""
 
-    With enough validation videos to fit the pool (:data:`MIN_CALIBRATION_VIDEOS`) it is
-    fitted on the training videos alone, with label smoothing, and the pool weighs it.
-    With fewer, nothing is fitted on the validation videos but the network's early stop,
-    so the head learns from them too, without label smoothing: the experts are averaged,
-    and a smoothed head's capped certainty handed the decision to the network, the weaker
-    expert at 10 a type (session 16: 75% against the head's 91% on 300 test demos; fused
-    92% smoothed, 96% not)."""
-    features = changes_features(train_items, bar, place_scales)
-    val_features = changes_features(val_items, bar, place_scales)
+    changes: ChangesHead
+    val_changes: np.ndarray
+    objects: ObjectsHead | None = None
+    val_objects: np.ndarray | None = None
+
+
+def fit_heads(
+    train_items: Sequence[VideoItem], val_items: Sequence[VideoItem], settings: TrainSettings, bar: Bar
+) -> FittedHeads:
+    """The demo's changes head and, with ``settings.objects_cell``, its objects head, with
+    the validation videos' features (each video is decoded once: they serve the fit or
+    the pool, and the validation). Both heads learn from the same videos, from the same
+    seed, smoothed alike.
+
+    With enough validation videos to fit the pool (:data:`MIN_CALIBRATION_VIDEOS`) they
+    are fitted on the training videos alone, with label smoothing, and the pool weighs
+    them. With fewer, nothing is fitted on the validation videos but the network's early
+    stop, so the heads learn from them too, without label smoothing: the experts are
+    averaged, and a smoothed head's capped certainty handed the decision to the network,
+    the weaker expert at 10 a type (session 16: 75% against the head's 91% on 300 test
+    demos; fused 92% smoothed, 96% not)."""
+    features = changes_features(train_items, bar, settings.place_scales)
+    val_features = changes_features(val_items, bar, settings.place_scales)
+    objects = val_objects = None
+    if settings.objects_cell:
+        objects, val_objects = objects_features(train_items, val_items, Path(settings.objects_cell), bar)
     items = list(train_items)
     if not pool_is_fitted(val_items):
         features, items = np.concatenate([features, val_features]), [*items, *val_items]
+        if objects is not None:
+            objects = np.concatenate([objects, val_objects])
     labels = [it.label for it in items]
+    smoothing = head_smoothing(val_items)
+    members, seed = settings.head_members, settings.seed
     head = fit_changes_head(
         features,
         labels,
         len(VIDEO_TYPES),
         seed,
-        label_smoothing=head_smoothing(val_items),
-        place_scales=place_scales,
+        label_smoothing=smoothing,
+        place_scales=settings.place_scales,
         members=members,
     )
-    return head, val_features
+    if objects is None:
+        return FittedHeads(head, val_features)
+    objects_head = fit_objects_head(objects, labels, len(VIDEO_TYPES), seed, smoothing, members)
+    return FittedHeads(head, val_features, objects_head, val_objects)
+
+
+def objects_features(
+    train_items: Sequence[VideoItem], val_items: Sequence[VideoItem], cell: Path, bar: Bar
+) -> tuple[np.ndarray, np.ndarray]:
+    """(training, validation) videos' :func:`.objects.demo_objects`, read by ``cell``'s detector."""
+    videos = [it.path for it in (*train_items, *val_items)]
+    with ObjectReader(cell) as reader:
+        rows = reader.read_all(videos, lambda done, total: bar.show("objects", done, total))
+    return rows[: len(train_items)], rows[len(train_items) :]
 
 
 def changes_features(
@@ -489,52 +515,72 @@ def _export_classifier(
     model: TimeSformer,
     settings: TrainSettings,
     temperature: float,
-    head: ChangesHead | None,
+    heads: FittedHeads | None,
     val_items: Sequence[VideoItem],
     logits: torch.Tensor | None,
     out: Path,
     metrics: dict,
-    val_changes: np.ndarray | None = None,
 ) -> dict:
-    """Validate what the file will classify with (the network, fused with the changes head
-    when there is one, that sum calibrated again), write ``vcm.pt``, metrics and confusion.
-    ``val_changes``: the validation videos' change features, as :func:`fit_head` gives them."""
-    pool_weights = UNCALIBRATED_POOL_WEIGHTS
+    """Validate what the file will classify with (the network, fused with the heads when
+    there are any, that sum calibrated again), write ``vcm.pt``, metrics and confusion."""
+    pool_weights = objects_weights = UNCALIBRATED_POOL_WEIGHTS
     if logits is not None:
         labels = np.array([it.label for it in val_items])
         lighting = [it.lighting for it in val_items]
         final, final_t = logits, temperature
-        if head is not None:
+        if heads is not None:
             metrics["validation_timesformer"] = evaluation(logits, labels, temperature, lighting)
-            with torch.inference_mode():
-                head_log_p = F.log_softmax(head(torch.from_numpy(val_changes)), dim=1)
             network_log_p = F.log_softmax(logits / temperature, dim=1)
+            with torch.inference_mode():
+                head_logits = heads.changes(torch.from_numpy(heads.val_changes))
+                objects_logits = (
+                    None if heads.objects is None else heads.objects(torch.from_numpy(heads.val_objects))
+                )
+            y = torch.from_numpy(labels)
             if pool_is_fitted(val_items):
-                pool_weights = fit_pool_weights(network_log_p, head_log_p, torch.from_numpy(labels))
-            final, final_t = fused_logits(network_log_p, head_log_p, pool_weights), 1.0
+                pool_weights = fit_pool_weights(network_log_p, demo_reading(head_logits), y)
+            final, final_t = fused_logits(network_log_p, head_logits, pool_weights), 1.0
+            if objects_logits is not None:
+                metrics["validation_without_objects"] = evaluation(final, labels, final_t, lighting)
+                if pool_is_fitted(val_items):
+                    objects_weights = fit_pool_weights(
+                        network_log_p, demo_reading(head_logits, objects_logits), y
+                    )
+                final = fused_logits(network_log_p, head_logits, objects_weights, objects_logits)
         metrics["validation"] = evaluation(final, labels, final_t, lighting)
         write_confusion_png(
             out / "confusion.png",
             confusion_matrix(labels, final.argmax(1).numpy(), len(VIDEO_TYPES)),
             VIDEO_TYPES,
         )
-    if head is not None:
+    if heads is not None:
+        fitted_on = "training videos" if pool_is_fitted(val_items) else "training and validation videos"
         metrics["changes_head"] = {
-            "parameters": count_parameters(head),
-            "flops": count_head_flops(head),
-            "features": head.features,
-            "place_scales": list(head.place_scales),
-            "members": head.members,
+            "parameters": count_parameters(heads.changes),
+            "flops": count_head_flops(heads.changes),
+            "features": heads.changes.features,
+            "place_scales": list(heads.changes.place_scales),
+            "members": heads.changes.members,
             "pool_weights": list(pool_weights),
-            "fitted_on": "training videos" if pool_is_fitted(val_items) else "training and validation videos",
+            "fitted_on": fitted_on,
             "label_smoothing": head_smoothing(val_items),
         }
+        if heads.objects is not None:
+            metrics["objects_head"] = {
+                "parameters": count_parameters(heads.objects),
+                "flops": count_head_flops(heads.objects),
+                "features": OBJECT_FEATURES,
+                "members": heads.objects.members,
+                "pool_weights": list(objects_weights),
+                "cell": settings.objects_cell,
+                "fitted_on": fitted_on,
+            }
         if not pool_is_fitted(val_items) and val_items:
             metrics["validation_note"] = (
-                "the changes head was fitted on the validation videos too (too few to fit the pool"
+                "the heads were fitted on the validation videos too (too few to fit the pool"
                 " on), so the fused validation figures are not held out; validation_timesformer is"
             )
-    export(model, settings, temperature, out / "vcm.pt", metrics, head, pool_weights)
+    export(model, settings, temperature, out / "vcm.pt", metrics, heads, pool_weights, objects_weights)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
 
@@ -551,11 +597,13 @@ def add_changes_head(
     progress: bool = True,
     place_scales: Sequence[int] = PLACE_SCALES,
     head_members: int = MEMBERS,
+    objects_cell: str = "",
 ) -> dict:
     """A trained classifier file (``base``, e.g. a shipped ``vcm.pt``) with a changes head
     fitted beside its network, which is kept as it is: ``out/vcm.pt`` and its metrics. A
     head the base has already is replaced; the new one reads START and END at
-    ``place_scales`` and averages ``head_members`` MLPs.
+    ``place_scales`` and averages ``head_members`` MLPs. With ``objects_cell`` (a cell
+    config) an objects head is fitted beside it, on what that cell's detector reads.
 
     ``train_items`` should be what the base network was trained on and ``val_items`` what
     it was not (its run's split: the same data, seed and fraction), since the fused output
@@ -576,6 +624,7 @@ def add_changes_head(
         threads=threads,
         place_scales=tuple(place_scales),
         head_members=head_members,
+        objects_cell=objects_cell,
     )
     val_clips = Clips(val_items, loaded.config, Path(cache_dir) if cache_dir else out / "cache")
     logits = predict_logits(loaded.model, val_clips, settings) if len(val_clips) else None
@@ -589,6 +638,7 @@ def add_changes_head(
             "threads": threads,
             "place_scales": list(place_scales),
             "head_members": head_members,
+            "objects_cell": objects_cell,
             "model": loaded.config.to_dict(),
         },
         "data": _data_summary(train_items, val_items),
@@ -601,9 +651,9 @@ def add_changes_head(
         metrics[key] = base_manifest.get(key)
     if "pretraining" in base_manifest:
         metrics["init"] = base_manifest["pretraining"]
-    head, val_changes = fit_head(train_items, val_items, seed, bar, place_scales, head_members)
+    heads = fit_heads(train_items, val_items, settings, bar)
     return _export_classifier(
-        loaded.model, settings, loaded.temperature, head, val_items, logits, out, metrics, val_changes
+        loaded.model, settings, loaded.temperature, heads, val_items, logits, out, metrics
     )
 
 
@@ -682,22 +732,31 @@ def export(
     temperature: float,
     path: Path,
     metrics: dict,
-    head: ChangesHead | None = None,
+    heads: FittedHeads | None = None,
     pool_weights: tuple[float, float] = (1.0, 1.0),
+    objects_pool_weights: tuple[float, float] = (1.0, 1.0),
 ) -> None:
     """The classifier file: everything needed to classify, nothing to resume training."""
-    changes = None
-    if head is not None:
+    changes = objects = None
+    if heads is not None:
         changes = {
-            "state_dict": head.state_dict(),
-            "features": head.features,
-            "place_scales": list(head.place_scales),
-            "members": head.members,
+            "state_dict": heads.changes.state_dict(),
+            "features": heads.changes.features,
+            "place_scales": list(heads.changes.place_scales),
+            "members": heads.changes.members,
             "pool_weights": list(pool_weights),
         }
+        if heads.objects is not None:
+            objects = {
+                "state_dict": heads.objects.state_dict(),
+                "features": OBJECT_FEATURES,
+                "members": heads.objects.members,
+                "pool_weights": list(objects_pool_weights),
+            }
     torch.save(
         {
             "changes": changes,
+            "objects": objects,
             "format": WEIGHTS_FORMAT,
             "classes": list(VIDEO_TYPES),
             "config": settings.model.to_dict(),
