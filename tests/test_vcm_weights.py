@@ -89,3 +89,23 @@ def test_shipped_changes_heads_are_described_with_the_network_they_were_added_to
     assert base["manifest"]["command"].startswith("mlmd train vcm ")
     assert base["manifest"]["sha256"] == base["sha256"]
     assert m["validation_timesformer"]["videos"] == m["validation"]["videos"]
+
+
+@pytest.mark.parametrize("name", ["vcm.pt", "vcm_s.pt"])
+def test_shipped_objects_heads_are_described_and_were_benchmarked_reading_the_objects(name):
+    weights = DEFAULT_WEIGHTS.parent / name
+    m = json.loads(manifest_path(weights).read_text())
+    loaded = load_weights(weights)
+    assert (loaded.objects is not None) == ("objects_head" in m)
+    if loaded.objects is None:
+        return
+    assert list(loaded.objects_pool_weights) == pytest.approx(m["objects_head"]["pool_weights"])
+    assert count_parameters(loaded.objects) == m["objects_head"]["parameters"]
+    # the cell whose detector read the training demos: in the command, and the bench's own
+    cell = m["objects_head"]["cell"]
+    assert f"--cell {cell}" in m["command"]
+    bench = json.loads((DEFAULT_WEIGHTS.parent / "bench.json").read_text())
+    assert bench["objects_cell"] == cell
+    regime = "S" if name == "vcm_s.pt" else "N"
+    assert bench["regimes"][regime]["objects_read"] is True
+    assert m["validation_without_objects"]["videos"] == m["validation"]["videos"]

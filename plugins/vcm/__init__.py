@@ -321,9 +321,11 @@ def _said(metrics: dict, tr, val, out: Path) -> int:
     alone = metrics.get("validation_timesformer", {}).get("accuracy")
     network = "" if alone is None else f" (the network alone {alone:.3f})"
     # a head fitted on the validation videos too makes the fused figure not held out
-    seen = " (the changes head fitted on them too)" if "validation_note" in metrics else ""
+    seen = " (the heads fitted on them too)" if "validation_note" in metrics else ""
+    without = metrics.get("validation_without_objects", {}).get("accuracy")
+    objects = "" if without is None else f" (without the demo's objects {without:.3f})"
     print(
-        f"trained on {len(tr)} videos, validated on {len(val)}{seen}: accuracy {acc:.3f}{network}, "
+        f"trained on {len(tr)} videos, validated on {len(val)}{seen}: accuracy {acc:.3f}{objects}{network}, "
         f"temperature {metrics['temperature']:.2f}; weights {out / 'vcm.pt'}"
     )
     return 0

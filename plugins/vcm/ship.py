@@ -76,6 +76,11 @@ def ship(run: Path, dest: Path = WEIGHTS_DIR, data_note: str = "", name: str = "
         manifest["validation_timesformer"] = {
             k: v for k, v in metrics.get("validation_timesformer", {}).items() if k != "confusion"
         }
+    if "objects_head" in metrics:  # the demo's objects head beside it, and the output without it
+        manifest["objects_head"] = metrics["objects_head"]
+        manifest["validation_without_objects"] = {
+            k: v for k, v in metrics.get("validation_without_objects", {}).items() if k != "confusion"
+        }
     if "base" in metrics:  # a head added to an earlier file: that file and how it was made
         manifest["base"] = metrics["base"]
     manifest_path(target).write_text(json.dumps(manifest, indent=2) + "\n")
