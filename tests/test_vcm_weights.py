@@ -69,11 +69,15 @@ def test_shipped_small_regime_weights_match_their_manifest_and_the_benchmark():
     assert bench["regimes"]["S"]["weights_sha256"] == m["sha256"]
 
 
+def _shipped(name: str):
+    """A shipped file's manifest and the file loaded."""
+    weights = DEFAULT_WEIGHTS.parent / name
+    return json.loads(manifest_path(weights).read_text()), load_weights(weights)
+
+
 @pytest.mark.parametrize("name", ["vcm.pt", "vcm_s.pt"])
 def test_shipped_changes_heads_are_described_with_the_network_they_were_added_to(name):
-    weights = DEFAULT_WEIGHTS.parent / name
-    m = json.loads(manifest_path(weights).read_text())
-    loaded = load_weights(weights)
+    m, loaded = _shipped(name)
     assert (loaded.changes is not None) == ("changes_head" in m)
     if loaded.changes is None:
         return
@@ -93,9 +97,7 @@ def test_shipped_changes_heads_are_described_with_the_network_they_were_added_to
 
 @pytest.mark.parametrize("name", ["vcm.pt", "vcm_s.pt"])
 def test_shipped_objects_heads_are_described_and_were_benchmarked_reading_the_objects(name):
-    weights = DEFAULT_WEIGHTS.parent / name
-    m = json.loads(manifest_path(weights).read_text())
-    loaded = load_weights(weights)
+    m, loaded = _shipped(name)
     assert (loaded.objects is not None) == ("objects_head" in m)
     if loaded.objects is None:
         return

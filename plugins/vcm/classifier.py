@@ -18,6 +18,13 @@ Settings (cell config ``stages.classifier.settings``):
   with a training run beside it), and on 40 paired bench jobs one thread made the whole
   job 32 ms faster (median). Alone on an idle machine two threads are 7-8 ms faster a clip
 
+Weights with an objects head (:mod:`.objects`, ``mlmd train vcm --cell``) also read the
+demo's START and END as the cell's detector saw them: the runner hands them over
+(``reads_demo_objects``; :class:`mlmd.components.DemoClassifier`) from DETECT's work
+beside CLASSIFY, and the classifier waits for them after its network and changes head.
+Without them (not detected beside it, or their detection failed) the file classifies by
+the network and the changes head alone, with their own pool weights.
+
 Tasks 1 and 3 share the ``simple_manipulation`` video type; the job decides: novel
 nouns given -> task 3, else task 1. Whether a label is confident enough is the runner's
 call (``jobs.min_task_confidence``); this returns the honest, temperature-scaled
