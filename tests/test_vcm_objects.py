@@ -201,3 +201,24 @@ def test_rendered_demos_read_as_their_objects_moved(tmp_path):
     for features in followed:
         counts = _counts(features)
         assert counts["containers"] == 0 and counts["moved"] == 1 and counts["stayed"] == 1
+
+
+def test_training_with_a_cell_fits_an_objects_head_and_the_file_reads_it(toy, tmp_path):
+    # the toy videos are 48 px: a cell whose camera is that size reads them (it finds little
+    # in them; the training's plumbing is under test here, the counts above)
+    text = RENDER_CELL.read_text()
+    old = "intrinsics: {width: 320, height: 320, fx: 233.0, fy: 233.0, cx: 160.0, cy: 160.0}"
+    assert old in text
+    cell = tmp_path / "cell48.yaml"
+    cell.write_text(
+        text.replace(old, "intrinsics: {width: 48, height: 48, fx: 35.0, fy: 35.0, cx: 24.0, cy: 24.0}")
+    )
+    tr, val = training_items(toy, None, 0.25, 0)
+    tiny = VcmConfig(frames=4, image_size=32, dim=48, depth=2, heads=2)
+    settings = TrainSettings(model=tiny, epochs=1, objects_cell=str(cell), head_members=2)
+    metrics = train(tr, val, settings, tmp_path / "run", progress=False, log=lambda s: None)
+    assert metrics["objects_head"]["cell"] == str(cell) and metrics["objects_head"]["members"] == 2
+    assert metrics["validation_without_objects"]["videos"] == metrics["validation"]["videos"] == len(val)
+    classifier = VcmClassifier({"weights": str(tmp_path / "run" / "vcm.pt"), "threads": 1})
+    assert classifier.reads_demo_objects
+    assert classifier.loaded.objects.members == 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -355,3 +356,30 @@ def test_the_head_members_of_the_command_reach_the_settings_and_bad_ones_are_nam
         capsys, "--head-members", "3", ("0", "-2", "x"), "--pretrain", lambda s: s.head_members
     )
     assert read == 3 and default.head_members == MEMBERS
+
+
+def test_the_objects_cell_of_the_command_reaches_the_settings_and_a_bad_one_is_said_first(capsys, tmp_path):
+    cell = str(
+        Path(__file__).resolve().parent.parent / "plugins" / "vcm" / "weights" / "render_cell_320.yaml"
+    )
+    read, default = _head_flag_is_read_and_checked(
+        capsys, "--cell", cell, (), "--no-changes", lambda s: s.objects_cell
+    )
+    assert read == cell and default.objects_cell == ""
+    import argparse
+
+    from mlmd_plugins.vcm import run_train, setup_train
+
+    parser = argparse.ArgumentParser()
+    setup_train(parser)
+    missing = tmp_path / "no_such_cell.yaml"
+    # refused before any video is read or any step trained: the data folder does not exist either
+    assert (
+        run_train(
+            parser.parse_args(
+                [str(tmp_path / "no_data"), "--out", str(tmp_path / "o"), "--cell", str(missing)]
+            )
+        )
+        == 2
+    )
+    assert "no_such_cell.yaml" in capsys.readouterr().err

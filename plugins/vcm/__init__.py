@@ -257,6 +257,10 @@ def run_train(args: argparse.Namespace) -> int:
                 raise ValueError(
                     f"{flag} sets the heads beside the network: --pretrain and --no-changes fit none"
                 )
+        if args.cell is not None:  # read before any training: a bad file is said at once
+            from mlmd.config import load_cell_config
+
+            load_cell_config(args.cell)
         if args.base is not None:
             if args.pretrain or args.no_changes:
                 raise ValueError("--base adds a changes head; it cannot go with --pretrain or --no-changes")
