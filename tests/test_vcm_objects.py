@@ -162,7 +162,10 @@ def _observed(video: Path, start: list[DetectedObject], end: list[DetectedObject
 
 
 def test_the_classifier_reads_the_demos_objects_when_its_weights_have_the_head(with_objects, toy):
-    plain, objects = (VcmClassifier({"weights": str(p), "threads": 1}) for p in with_objects)
+    # read always (1): the toy network's certainty is not under test
+    plain, objects = (
+        VcmClassifier({"weights": str(p), "threads": 1, "read_objects_below": 1}) for p in with_objects
+    )
     assert not plain.reads_demo_objects and objects.reads_demo_objects
     video = next(toy.rglob("*.mp4"))
     start = [CONTAINER, _obj("square", (0.30, -0.1), (40, 40, 60, 60))]
@@ -222,3 +225,23 @@ def test_training_with_a_cell_fits_an_objects_head_and_the_file_reads_it(toy, tm
     classifier = VcmClassifier({"weights": str(tmp_path / "run" / "vcm.pt"), "threads": 1})
     assert classifier.reads_demo_objects
     assert classifier.loaded.objects.members == 2
+
+
+def test_the_objects_are_waited_for_only_where_the_others_leave_the_classifier_unsure(with_objects, toy):
+    video = next(toy.rglob("*.mp4"))
+    asked = []
+
+    def observed():
+        asked.append(1)
+        return _observed(video, [CONTAINER], [CONTAINER])
+
+    sure = VcmClassifier({"weights": str(with_objects[1]), "threads": 1, "read_objects_below": 0.2})
+    # five video types: the top one always has at least 0.2, so the objects are never needed
+    assert sure.probabilities(video, observed=observed) == sure.probabilities(video)
+    assert asked == []
+    always = VcmClassifier({"weights": str(with_objects[1]), "threads": 1, "read_objects_below": 1.0})
+    always.probabilities(video, observed=observed)
+    assert asked == [1]
+    for bad in (0, 1.5, "0.9", True):
+        with pytest.raises(ConfigError, match="read_objects_below"):
+            VcmClassifier({"weights": str(with_objects[1]), "read_objects_below": bad})

@@ -109,5 +109,5 @@ def test_shipped_objects_heads_are_described_and_were_benchmarked_reading_the_ob
     bench = json.loads((DEFAULT_WEIGHTS.parent / "bench.json").read_text())
     assert bench["objects_cell"] == cell
     regime = "S" if name == "vcm_s.pt" else "N"
-    assert bench["regimes"][regime]["objects_read"] is True
+    assert bench["regimes"][regime]["objects_offered"] is True
     assert m["validation_without_objects"]["videos"] == m["validation"]["videos"]

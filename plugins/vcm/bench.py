@@ -94,7 +94,7 @@ def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6, r
 
     from .train import evaluation
 
-    logits_like, labels, lighting, rates = _classified(classifier, items, progress, reader)
+    logits_like, labels, lighting, rates, read = _classified(classifier, items, progress, reader)
     res = evaluation(torch.tensor(logits_like), np.array(labels), 1.0, lighting)
     for cond in sorted(set(lighting)):
         m = np.array(lighting) == cond
@@ -114,12 +114,15 @@ def evaluate(classifier, items, progress: bool = True, threshold: float = 0.6, r
     res["not_held_accuracy"] = float(right[sure].mean()) if sure.any() else None
     res["wrong_and_not_held"] = float((sure & ~right).mean())
     res["threshold_sweep"] = threshold_sweep(conf, right)
+    # where the classifier was unsure without them (None: the objects were not offered)
+    res["objects_read_share"] = None if reader is None else read / max(len(items), 1)
     # ECE and NLL here are of the calibrated probabilities (the *_calibrated keys repeat them)
     return res
 
 
-def _classified(classifier, items, progress: bool, reader) -> tuple[list, list, list, list]:
-    """(log-probabilities, labels, lighting, frame rates) of the test videos."""
+def _classified(classifier, items, progress: bool, reader) -> tuple[list, list, list, list, int]:
+    """(log-probabilities, labels, lighting, frame rates) of the test videos, and of how
+    many the classifier read the objects."""
     import numpy as np
 
     from mlmd.model import VIDEO_TYPES
@@ -127,10 +130,10 @@ def _classified(classifier, items, progress: bool, reader) -> tuple[list, list, 
 
     from .video import probe
 
-    logits_like, labels, lighting, rates = [], [], [], []
+    logits_like, labels, lighting, rates, read = [], [], [], [], []
     with detecting(reader.detector) if reader is not None else nullcontext() as pool:
         for k, it in enumerate(items):
-            observed = None if reader is None else partial(reader.observe, it.path, pool)
+            observed = None if reader is None else partial(_observed, reader, it.path, pool, read)
             probs = classifier.probabilities(it.path, observed=observed)
             # log of the calibrated probabilities: evaluation() re-applies T = 1 to them
             logits_like.append([np.log(max(probs[v], 1e-12)) for v in VIDEO_TYPES])
@@ -142,7 +145,13 @@ def _classified(classifier, items, progress: bool, reader) -> tuple[list, list, 
                 sys.stderr.flush()
     if progress:
         sys.stderr.write("\n")
-    return logits_like, labels, lighting, rates
+    return logits_like, labels, lighting, rates, len(read)
+
+
+def _observed(reader, video: Path, pool, read: list) -> object:
+    """The video's START and END detected, counted in ``read``."""
+    read.append(video)
+    return reader.observe(video, pool)
 
 
 def by_frame_rate(fps: Sequence[float], right: Sequence[bool]) -> dict[str, dict]:
@@ -196,25 +205,34 @@ def latency(classifier, video: Path, runs: int, reader=None) -> dict:
         objects.append(time.perf_counter() - began)
         return seen
 
-    def classified(pool) -> None:
+    waited = []
+
+    def classified(pool):
+        """One classification; the detection begun beside it (None: none), which the
+        classifier waits for only where it is unsure (``read_objects_below``)."""
         if reader is None:
             classifier.probabilities(video)
-            return
+            return None
         seen = lookahead.submit(detected, pool)
-        classifier.probabilities(video, observed=seen.result)
+        asked = []
+        classifier.probabilities(video, observed=lambda: asked.append(1) or seen.result())
+        waited.append(bool(asked))
+        return seen
 
     with lookahead, detecting(reader.detector) if reader is not None else nullcontext() as pool:
         for _ in range(3):
             forget_decoded()
-            classified(pool)
+            _finish(classified(pool))
         objects.clear()
+        waited.clear()
         speed = [round(python_speed(), 1)]
         ticks = cpu_ticks()
         for _ in range(runs):
             forget_decoded()
             t0 = time.perf_counter()
-            classified(pool)
+            beside = classified(pool)
             total.append(time.perf_counter() - t0)
+            _finish(beside)  # as DETECT collects it: the next run starts on an idle machine
             forget_decoded()
             t0 = time.perf_counter()
             inputs = classifier.inputs(video)  # the clip (and the demo's changes, if read)
@@ -234,12 +252,20 @@ def latency(classifier, video: Path, runs: int, reader=None) -> dict:
         "p90_ms": round(1000 * sorted(total)[int(0.9 * (len(total) - 1))], 1),
         "decode_median_ms": ms(decode),
         "inference_median_ms": ms(infer),
-        # START and END detected beside the rest (None: not read)
+        # START and END detected beside the rest (None: not read), and whether the
+        # classifier waited for them (it does where it is unsure without them)
         "objects_median_ms": ms(objects),
+        "objects_waited_for": None if reader is None else all(waited),
         "cpu_steal": steal_since(ticks),  # the hypervisor's share of the CPU while timing
         # how fast the machine ran, before and after (it moves by a factor of two unstolen)
         "python_speed_before_after": [*speed, round(python_speed(), 1)],
     }
+
+
+def _finish(beside) -> None:
+    """Wait for a detection begun beside a classification (None: none)."""
+    if beside is not None:
+        beside.result()
 
 
 def _nearest_5s(items) -> Path:
@@ -328,7 +354,7 @@ def run_bench(args: argparse.Namespace) -> int:
             entry["temperature"] = clf.loaded.temperature
             head = clf.loaded.changes
             entry["place_scales"] = None if head is None else list(head.place_scales)
-            entry["objects_read"] = reader is not None and clf.reads_demo_objects
+            entry["objects_offered"] = reader is not None and clf.reads_demo_objects
             if clf.reads_demo_objects and reader is None:
                 print(
                     f"mlmd bench vcm: regime {r}: its weights read the demo's objects; without --cell "
@@ -385,7 +411,8 @@ def format_report(report: dict) -> str:
         t = e["test"]
         by_light = ", ".join(f"{k[9:]} {v:.1%}" for k, v in t.items() if k.startswith("accuracy_"))
         head = f"MLM({r}) {e['videos_per_type']}/type: accuracy {t['accuracy']:.1%}"
-        read = ", its objects read" if e.get("objects_read") else ""
+        share = t.get("objects_read_share")
+        read = f", the objects read for {share:.0%} (where unsure without them)" if share is not None else ""
         lines.append(f"{head} ({by_light}), ECE {t['ece']:.3f}{read}")
         if t.get("not_held_accuracy") is not None:
             held, rest, wrong = t["held_for_operator"], t["not_held_accuracy"], t["wrong_and_not_held"]
@@ -429,7 +456,8 @@ def format_report(report: dict) -> str:
             f"latency: {lt['median_ms']} ms median (decode {lt['decode_median_ms']}, inference "
             f"{lt['inference_median_ms']}"
             + (
-                f"; START and END detected beside them {lt['objects_median_ms']}"
+                f"; START and END detected beside them {lt['objects_median_ms']}, "
+                + ("waited for" if lt.get("objects_waited_for") else "not waited for: sure without them")
                 if lt.get("objects_median_ms") is not None
                 else ""
             )

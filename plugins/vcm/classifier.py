@@ -12,6 +12,12 @@ Settings (cell config ``stages.classifier.settings``):
   machine varies). ``auto`` takes bfloat16 where the CPU computes it natively (AMX or
   AVX512-BF16 in ``/proc/cpuinfo``), float32 elsewhere: emulated, it is slower. The
   probabilities move by bfloat16's rounding, so ``mlmd bench vcm --precision`` measures both
+* ``read_objects_below``: for weights with an objects head (below), the demo's objects
+  are waited for only when the network and the changes head together give the top video
+  type less than this probability (default 0.99; 1 reads them always). In a job they are
+  detected beside CLASSIFY for DETECT anyway: what this saves is CLASSIFY's wait where
+  the others are already sure (a 5 s demo here: 75 ms against 92; the detection still
+  shares the CPU). ``vcm.pt`` waits for 19-31% of demos, ``vcm_s.pt`` for half
 * ``threads``: torch intra-op threads (default 1). The runner detects the scene and the
   demo's START and END beside the classifier (``jobs.detect_beside_classify``), so the
   other core is busy: two threads stall when anything holds it (28 ms to over 1 s a clip
@@ -21,7 +27,8 @@ Settings (cell config ``stages.classifier.settings``):
 Weights with an objects head (:mod:`.objects`, ``mlmd train vcm --cell``) also read the
 demo's START and END as the cell's detector saw them: the runner hands them over
 (``reads_demo_objects``; :class:`mlmd.components.DemoClassifier`) from DETECT's work
-beside CLASSIFY, and the classifier waits for them after its network and changes head.
+beside CLASSIFY, and the classifier waits for them after its network and changes head
+where those leave it unsure (``read_objects_below``).
 Without them (not detected beside it, or their detection failed) the file classifies by
 the network and the changes head alone, with their own pool weights.
 
@@ -56,6 +63,11 @@ NUMERIC_PRECISIONS = ("float32", "bfloat16")
 PRECISIONS = ("auto", *NUMERIC_PRECISIONS)
 #: /proc/cpuinfo flags of CPUs that compute bfloat16 natively
 NATIVE_BFLOAT16_FLAGS = ("amx_bf16", "avx512_bf16")
+#: the demo's objects are waited for when the network and the changes head together are
+#: less sure than this: ``vcm.pt`` reading them for those alone, 22% of 300 test demos
+#: (19% of 300 fresh ones, 31% of 200 more), classified every one as reading them always
+DEFAULT_READ_OBJECTS_BELOW = 0.99
+SETTINGS = ("weights", "threads", "views", "precision", "read_objects_below")
 #: passes on a blank clip at activation: after two, a pass takes its steady time
 WARM_UP_PASSES = 2
 #: test-time views by count: (quarter turns, mirrored) of each; the camera looks straight
@@ -235,13 +247,21 @@ class VcmClassifier(Component):
                 "stages.classifier.settings.precision",
                 f"expected one of {', '.join(PRECISIONS)}, got {precision!r}",
             )
-        unknown = set(settings) - {"weights", "threads", "views", "precision"}
+        below = settings.get("read_objects_below", DEFAULT_READ_OBJECTS_BELOW)
+        if not isinstance(below, (int, float)) or isinstance(below, bool) or not 0.0 < below <= 1.0:
+            raise ConfigError(
+                None,
+                "stages.classifier.settings.read_objects_below",
+                f"expected a probability in (0, 1] (1: always read them), got {below!r}",
+            )
+        unknown = set(settings) - set(SETTINGS)
         if unknown:
             raise ConfigError(
                 None,
                 "stages.classifier.settings",
-                f"unknown settings {sorted(unknown)}; expected weights, threads, views, precision",
+                f"unknown settings {sorted(unknown)}; expected {', '.join(SETTINGS)}",
             )
+        self.read_objects_below = float(below)
         self.threads = threads
         self.views = views
         self.precision = resolved_precision(str(precision))
@@ -336,13 +356,17 @@ class VcmClassifier(Component):
         read from meanwhile), its objects last, as they are detected beside it too."""
         p = self._network(self._clip_of(decoded))
         changes = self._changes_of(decoded)
-        objects = None
-        if observed is not None and self._loaded().objects is not None:
-            from .objects import demo_objects
+        probs = self._fused(p, changes)
+        if (
+            observed is None
+            or self._loaded().objects is None
+            or max(probs.values()) >= self.read_objects_below
+        ):
+            return probs
+        from .objects import demo_objects
 
-            seen = observed()
-            objects = None if seen is None else demo_objects(seen)
-        return self._fused(p, changes, objects)
+        seen = observed()
+        return probs if seen is None else self._fused(p, changes, demo_objects(seen))
 
     @property
     def reads_demo_objects(self) -> bool:
