@@ -239,7 +239,8 @@ def test_the_objects_are_waited_for_only_where_the_others_leave_the_classifier_u
     # five video types: the top one always has at least 0.2, so the objects are never needed
     assert sure.probabilities(video, observed=observed) == sure.probabilities(video)
     assert asked == []
-    always = VcmClassifier({"weights": str(with_objects[1]), "threads": 1, "read_objects_below": 1.0})
+    always = VcmClassifier({"weights": str(with_objects[1]), "threads": 1})  # the default: always
+    assert always.read_objects_below == 1.0
     always.probabilities(video, observed=observed)
     assert asked == [1]
     for bad in (0, 1.5, "0.9", True):

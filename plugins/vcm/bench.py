@@ -8,7 +8,8 @@ warm-up, on ``--threads`` threads; for weights with a changes head (:mod:`.chang
 decode part is the whole demo's, at 10 samples a second, and the reading of its changes.
 With ``--cell`` and weights with an objects head (:mod:`.objects`), the demo's START and
 END are detected by that cell's detector as a job detects them, on another thread beside
-the network, and the latency includes the wait for them.
+the network; the latency includes the wait for them where the classifier is unsure
+without them (its ``read_objects_below``), and the report says whether it waited.
 torch is imported inside the functions so that building the CLI stays fast.
 """
 
@@ -186,8 +187,9 @@ def latency(classifier, video: Path, runs: int, reader=None) -> dict:
     """Median decode+inference time of one demo, and the two parts apart. Each run decodes
     the demo afresh (a job's decoded demo is cached for its other stages). With an
     :class:`.objects.ObjectReader` its START and END are detected on a second thread, as
-    DETECT detects them beside CLASSIFY, and each run waits for them; their detection's
-    own time is reported apart."""
+    DETECT detects them beside CLASSIFY, and a run waits for them where the classifier
+    asks for them; their detection's own time is reported apart. Each run's detection is
+    finished before the next run begins, untimed, as DETECT would collect it."""
 
     from mlmd.host import cpu_ticks, python_speed, steal_since
     from mlmd.runner import detecting
@@ -412,7 +414,7 @@ def format_report(report: dict) -> str:
         by_light = ", ".join(f"{k[9:]} {v:.1%}" for k, v in t.items() if k.startswith("accuracy_"))
         head = f"MLM({r}) {e['videos_per_type']}/type: accuracy {t['accuracy']:.1%}"
         share = t.get("objects_read_share")
-        read = f", the objects read for {share:.0%} (where unsure without them)" if share is not None else ""
+        read = f", its objects read for {share:.0%} of the demos" if share is not None else ""
         lines.append(f"{head} ({by_light}), ECE {t['ece']:.3f}{read}")
         if t.get("not_held_accuracy") is not None:
             held, rest, wrong = t["held_for_operator"], t["not_held_accuracy"], t["wrong_and_not_held"]

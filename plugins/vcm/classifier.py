@@ -14,10 +14,12 @@ Settings (cell config ``stages.classifier.settings``):
   probabilities move by bfloat16's rounding, so ``mlmd bench vcm --precision`` measures both
 * ``read_objects_below``: for weights with an objects head (below), the demo's objects
   are waited for only when the network and the changes head together give the top video
-  type less than this probability (default 0.99; 1 reads them always). In a job they are
-  detected beside CLASSIFY for DETECT anyway: what this saves is CLASSIFY's wait where
-  the others are already sure (a 5 s demo here: 75 ms against 92; the detection still
-  shares the CPU). ``vcm.pt`` waits for 19-31% of demos, ``vcm_s.pt`` for half
+  type less than this probability (default 1: always). In a job they are detected beside
+  CLASSIFY for DETECT anyway: what a lower value saves is CLASSIFY's wait where the others
+  are already sure (a 5 s demo here: 75 ms against 92; the detection still shares the
+  CPU), not the job's time. At 0.99 ``vcm.pt`` waits for 19-31% of demos and classified
+  900 test demos as reading them always; ``vcm_s.pt``, whose two are averaged, is sure and
+  wrong more often: of 600 cell jobs one more was held for the operator
 * ``threads``: torch intra-op threads (default 1). The runner detects the scene and the
   demo's START and END beside the classifier (``jobs.detect_beside_classify``), so the
   other core is busy: two threads stall when anything holds it (28 ms to over 1 s a clip
@@ -28,7 +30,7 @@ Weights with an objects head (:mod:`.objects`, ``mlmd train vcm --cell``) also r
 demo's START and END as the cell's detector saw them: the runner hands them over
 (``reads_demo_objects``; :class:`mlmd.components.DemoClassifier`) from DETECT's work
 beside CLASSIFY, and the classifier waits for them after its network and changes head
-where those leave it unsure (``read_objects_below``).
+(or only where those leave it unsure: ``read_objects_below``).
 Without them (not detected beside it, or their detection failed) the file classifies by
 the network and the changes head alone, with their own pool weights.
 
@@ -64,9 +66,8 @@ PRECISIONS = ("auto", *NUMERIC_PRECISIONS)
 #: /proc/cpuinfo flags of CPUs that compute bfloat16 natively
 NATIVE_BFLOAT16_FLAGS = ("amx_bf16", "avx512_bf16")
 #: the demo's objects are waited for when the network and the changes head together are
-#: less sure than this: ``vcm.pt`` reading them for those alone, 22% of 300 test demos
-#: (19% of 300 fresh ones, 31% of 200 more), classified every one as reading them always
-DEFAULT_READ_OBJECTS_BELOW = 0.99
+#: less sure than this (1: always; see ``read_objects_below`` above)
+DEFAULT_READ_OBJECTS_BELOW = 1.0
 SETTINGS = ("weights", "threads", "views", "precision", "read_objects_below")
 #: passes on a blank clip at activation: after two, a pass takes its steady time
 WARM_UP_PASSES = 2
