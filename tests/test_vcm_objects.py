@@ -246,3 +246,22 @@ def test_the_objects_are_waited_for_only_where_the_others_leave_the_classifier_u
     for bad in (0, 1.5, "0.9", True):
         with pytest.raises(ConfigError, match="read_objects_below"):
             VcmClassifier({"weights": str(with_objects[1]), "read_objects_below": bad})
+
+
+def test_a_training_run_with_a_cell_whose_camera_did_not_record_the_demos_is_refused_first(
+    toy, tmp_path, capsys
+):
+    import argparse
+
+    from mlmd_plugins.vcm import run_train, setup_train
+
+    parser = argparse.ArgumentParser()
+    setup_train(parser)
+    # the toy videos are 48 px, the render cell's camera 320 px: nothing is trained
+    args = parser.parse_args(
+        [str(toy), "--out", str(tmp_path / "run"), "--cell", str(RENDER_CELL), "--quiet"]
+    )
+    assert run_train(args) == 2
+    said = capsys.readouterr().err
+    assert "48x48" in said and "320x320" in said and "--cell" in said
+    assert not (tmp_path / "run" / "last.pt").exists()

@@ -267,6 +267,7 @@ def run_train(args: argparse.Namespace) -> int:
             tr, val = training_items(
                 args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
             )
+            _check_cell(args.cell, [*tr, *val])
             metrics = add_changes_head(
                 args.base,
                 tr,
@@ -295,6 +296,7 @@ def run_train(args: argparse.Namespace) -> int:
             tr, val = training_items(
                 args.data, args.per_type, args.val_fraction, args.seed, args.include_test_rows
             )
+            _check_cell(args.cell, [*tr, *val])
         metrics = train(
             tr,
             val,
@@ -318,6 +320,14 @@ def run_train(args: argparse.Namespace) -> int:
         )
         return 0
     return _said(metrics, tr, val, args.out)
+
+
+def _check_cell(cell: Path | None, items) -> None:
+    """With ``--cell``: every demo recorded by that cell's camera, said before any work."""
+    if cell is not None:
+        from .objects import check_recorded_by
+
+        check_recorded_by(cell, [it.path for it in items])
 
 
 def _said(metrics: dict, tr, val, out: Path) -> int:

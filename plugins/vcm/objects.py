@@ -109,6 +109,24 @@ def fit_objects_head(
     )
 
 
+def check_recorded_by(cell: Path, videos: Sequence[Path]) -> None:
+    """StageError naming the first of ``videos`` that the camera of the cell config
+    ``cell`` did not record (another frame size): its detector could not read them, and
+    a training run says so before it trains rather than after."""
+    from mlmd.components import StageError
+    from mlmd.config import load_cell_config
+    from mlmd.jobfiles import probe_video
+
+    k = load_cell_config(Path(cell)).camera.intrinsics
+    for video in videos:
+        demo = probe_video(Path(video))
+        if (demo.width, demo.height) != (k.width, k.height):
+            raise StageError(
+                f"{video}: {demo.width}x{demo.height}, but the camera of {cell} is {k.width}x{k.height}; "
+                "--cell names the cell whose camera recorded the demos"
+            )
+
+
 class ObjectReader:
     """A cell's detector reading demo videos' START and END as a job does (no depth, the
     cell's camera; :func:`mlmd.runner.observe_demo`), for training and benchmarking the
