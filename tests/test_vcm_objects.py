@@ -25,6 +25,7 @@ from mlmd.config import ConfigError, load_cell_config
 from mlmd.model import Category, Demo, DetectedObject, KeyFrame, KeyFrameKind, ObservedDemo
 
 RENDER_CELL = Path(__file__).resolve().parent.parent / "plugins" / "vcm" / "weights" / "render_cell_320.yaml"
+SHIPPED = RENDER_CELL.parent / "vcm.pt"
 NAMES = (
     "containers",
     "end_containers",
@@ -190,13 +191,21 @@ def test_an_objects_head_reading_other_features_is_refused_with_the_way_to_refit
     assert "old.pt" in str(err.value)
 
 
-def test_rendered_demos_read_as_their_objects_moved(tmp_path):
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory) -> Path:
+    """A rearrangement and a follow motion rendered as the shipped weights' data is."""
+    out = tmp_path_factory.mktemp("rendered")
+    write_videos(
+        out, 1, 5, load_cell_config(RENDER_CELL), progress=False, types=("rearrange", "follow_motion")
+    )
+    return out / "videos"
+
+
+def test_rendered_demos_read_as_their_objects_moved(rendered):
     # real renders of the shipped weights' data, read by the cell's own detector as a job reads them
-    cell = load_cell_config(RENDER_CELL)
-    write_videos(tmp_path, 1, 5, cell, progress=False, types=("rearrange", "follow_motion"))
     with ObjectReader(RENDER_CELL) as reader:
-        rearranged = reader.read_all(sorted((tmp_path / "videos" / "rearrange").glob("*.mp4")))
-        followed = reader.read_all(sorted((tmp_path / "videos" / "follow_motion").glob("*.mp4")))
+        rearranged = reader.read_all(sorted((rendered / "rearrange").glob("*.mp4")))
+        followed = reader.read_all(sorted((rendered / "follow_motion").glob("*.mp4")))
     assert len(rearranged) == len(followed) == 1
     for features in rearranged:
         counts = _counts(features)
@@ -265,3 +274,21 @@ def test_a_training_run_with_a_cell_whose_camera_did_not_record_the_demos_is_ref
     said = capsys.readouterr().err
     assert "48x48" in said and "320x320" in said and "--cell" in said
     assert not (tmp_path / "run" / "last.pt").exists()
+
+
+def test_the_bench_reads_the_test_demos_objects_as_a_job_and_times_the_wait(rendered):
+    from mlmd_plugins.vcm.bench import evaluate, latency
+    from mlmd_plugins.vcm.dataset import scan
+
+    items = scan(rendered)
+    classifier = VcmClassifier({"weights": str(SHIPPED), "threads": 1})
+    with ObjectReader(RENDER_CELL) as reader:
+        read = evaluate(classifier, items, progress=False, reader=reader)
+        timed = latency(classifier, items[0].path, runs=2, reader=reader)
+    without = evaluate(classifier, items, progress=False)
+    assert read["videos"] == without["videos"] == 2
+    assert read["objects_read_share"] == 1.0 and without["objects_read_share"] is None
+    assert read["accuracy"] == 1.0  # the shipped file, a rearrangement and a follow motion
+    assert timed["runs"] == 2 and timed["objects_waited_for"] is True
+    # the wait is in each run: begun inside it, the detection ends before it does
+    assert 0 < timed["objects_median_ms"] <= timed["median_ms"]
