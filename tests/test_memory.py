@@ -53,10 +53,12 @@ def _env(**extra: str) -> dict[str, str]:
 
 @pytest.mark.skipif(not _glibc(), reason="mallopt is glibc's")
 def test_freed_blocks_are_used_again_without_page_faults() -> None:
-    applied, faults = _run(_env())
-    assert applied == "True"
-    # 80 blocks mapped afresh would be some 9000 page faults a round
-    assert faults < 500
+    # 80 blocks mapped afresh are 5800-9000 page faults a round; kept, 25-50. The fewest of
+    # three processes: one run in a fresh clone's suite once took 924 (the machine's own
+    # doing; the setting's absence shows in every run)
+    runs = [_run(_env()) for _ in range(3)]
+    assert all(applied == "True" for applied, _ in runs)
+    assert min(faults for _, faults in runs) < 1500
 
 
 def test_an_operators_own_allocator_setting_rules() -> None:
