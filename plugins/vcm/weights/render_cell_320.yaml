@@ -45,6 +45,9 @@ stages:
   demo_source: {use: synthetic}
   scene_source: {use: synthetic}
   classifier: {use: vcm}
+  # the learned detector: the shipped vcm files' objects heads were fitted on its readings
+  # of these renders (mlmd train vcm --cell this file; see plugins/vcm/README.md, session
+  # 22); the embedded cell detects with opencv at 640 px
   detector: {use: learned}
   predictor: {use: grounded}
   planner: {use: drake}
