@@ -1,5 +1,6 @@
 # The embedded simulated cell with its camera rendered at half size (320x320), used only
-# to render the VCM's training and test demos faster; see manifest.json.
+# to render the VCM's training and test demos faster, and to read their objects (below);
+# see manifest.json.
 # The embedded default: the simulated cell. The synthetic camera renders the demo and
 # the scene; the IRB120 is simulated in Drake. Units: metres and degrees as named.
 name: simulated-irb120
