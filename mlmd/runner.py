@@ -410,33 +410,50 @@ class JobRunner:
                     f"job.yaml: task: {job.task_override} has no task template; "
                     f"registered: {sorted(templates)}"
                 )
-            label = self._chosen_label(job.task_override, "job")
+            label, read = self._chosen_label(job.task_override, "job"), {}
         else:
-            demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
-            classifier = self.component("classifier")
-            label = classifier.classify(demo, job, **self._demo_objects_for(classifier, job))
+            label, read = self._label_of_demo(job)
         if templates and label.task not in templates:
             raise StageError(f"task {label.task} has no task template; registered: {sorted(templates)}")
         self.store.save_stage(job.job_id, State.CLASSIFY, label)
         data = {"task": label.task, "video_type": label.video_type, "confidence": round(label.confidence, 4)}
+        data.update(read)
         # an unsure label is settled at PROMPT, once the templates have read the demo
         said = f"{label.video_type}, {label.decided_by}, {label.confidence:.0%}"
         return StepResult(Outcome.OK, f"task {label.task} ({said})", data)
 
-    def _demo_objects_for(self, classifier: Any, job: JobRequest) -> dict[str, Any]:
+    def _label_of_demo(self, job: JobRequest) -> tuple[TaskLabel, dict[str, str]]:
+        """The classifier's label of the job's demo, and for the journal, where the
+        classifier was offered the demo's objects, whether it read them (``demo_objects``:
+        read, not detected, or not asked for)."""
+        demo = self.store.load_stage(job.job_id, State.AWAIT_DEMO)
+        classifier = self.component("classifier")
+        read: list[ObservedDemo | None] = []
+        offered = self._demo_objects_for(classifier, job, read)
+        label = classifier.classify(demo, job, **offered)
+        if not offered:
+            return label, {}
+        said = "not asked for" if not read else "read" if read[0] is not None else "not detected"
+        return label, {"demo_objects": said}
+
+    def _demo_objects_for(
+        self, classifier: Any, job: JobRequest, read: list[ObservedDemo | None]
+    ) -> dict[str, Any]:
         """``classify``'s ``observed`` for a classifier that reads the demo's objects
         (:class:`mlmd.components.DemoClassifier`) while they are detected beside it: the
-        early observation's, waited for when called. Its failure is DETECT's to report,
-        so the classifier is given None and classifies without them."""
+        early observation's, waited for when called, and kept in ``read``. Its failure is
+        DETECT's to report, so the classifier is given None and classifies without them."""
         seen = self._early_seen.pop(job.job_id, None)
         if seen is None or not getattr(classifier, "reads_demo_objects", False):
             return {}
 
         def observed() -> ObservedDemo | None:
             try:
-                return seen.result()
+                result = seen.result()
             except Exception:
-                return None
+                result = None
+            read.append(result)
+            return result
 
         return {"observed": observed}
 

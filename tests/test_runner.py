@@ -372,9 +372,12 @@ def test_a_classifier_reading_the_demos_objects_gets_start_and_end_as_detected(
     job = new_job(runner, task=2)
     assert runner.run_to_rest(job) == State.DONE
     (seen,) = classifier.seen
+    classified = next(t for t in runner.journal.transitions(job) if t.from_state == State.CLASSIFY)
     if not beside:
         assert seen == "not given"  # nothing is detected beside it to wait for
+        assert "demo_objects" not in classified.data
         return
+    assert classified.data["demo_objects"] == "read"  # the journal says the label rests on them
     assert [str(f.kind) for f in seen.key_frames] == ["start", "end"]  # PAUSE frames unread
     # the test detector's cube and container in each
     assert all({o.class_name for o in f.objects} == {"square", "white_container"} for f in seen.key_frames)
@@ -391,5 +394,24 @@ def test_a_failing_early_detection_leaves_the_classifier_without_objects_and_fai
     job = new_job(runner)
     assert runner.run_to_rest(job) == State.FAILED
     assert classifier.seen == [None]  # classified without them: DETECT reports the failure
+    classified = next(t for t in runner.journal.transitions(job) if t.from_state == State.CLASSIFY)
+    assert classified.data["demo_objects"] == "not detected"
     failed = runner.journal.transitions(job)[-1]
     assert failed.from_state == State.DETECT and "DETECT told to fail" in failed.detail
+
+
+def test_a_classifier_offered_the_objects_that_does_not_ask_is_journalled_so(
+    with_testcell: None, tmp_path: Path
+) -> None:
+    runner = make_runner(tmp_path)
+    inner = runner.components["classifier"]
+
+    class Sure(ReadsObjects):
+        def classify(self, demo, job, observed=None):
+            return self.inner.classify(demo, job)  # sure without them: observed never called
+
+    runner.components["classifier"] = Sure(inner)
+    job = new_job(runner)
+    assert runner.run_to_rest(job) == State.DONE
+    classified = next(t for t in runner.journal.transitions(job) if t.from_state == State.CLASSIFY)
+    assert classified.data["demo_objects"] == "not asked for"
