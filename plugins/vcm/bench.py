@@ -22,7 +22,7 @@ import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import ExitStack, nullcontext
+from contextlib import ExitStack
 from functools import partial
 from pathlib import Path
 
@@ -127,32 +127,30 @@ def _classified(classifier, items, progress: bool, reader) -> tuple[list, list, 
     import numpy as np
 
     from mlmd.model import VIDEO_TYPES
-    from mlmd.runner import detecting
 
     from .video import probe
 
     logits_like, labels, lighting, rates, read = [], [], [], [], []
-    with detecting(reader.detector) if reader is not None else nullcontext() as pool:
-        for k, it in enumerate(items):
-            observed = None if reader is None else partial(_observed, reader, it.path, pool, read)
-            probs = classifier.probabilities(it.path, observed=observed)
-            # log of the calibrated probabilities: evaluation() re-applies T = 1 to them
-            logits_like.append([np.log(max(probs[v], 1e-12)) for v in VIDEO_TYPES])
-            labels.append(it.label)
-            lighting.append(it.lighting)
-            rates.append(probe(it.path)[1])
-            if progress:
-                sys.stderr.write(f"\rtest {k + 1}/{len(items)}")
-                sys.stderr.flush()
+    for k, it in enumerate(items):
+        observed = None if reader is None else partial(_observed, reader, it.path, read)
+        probs = classifier.probabilities(it.path, observed=observed)
+        # log of the calibrated probabilities: evaluation() re-applies T = 1 to them
+        logits_like.append([np.log(max(probs[v], 1e-12)) for v in VIDEO_TYPES])
+        labels.append(it.label)
+        lighting.append(it.lighting)
+        rates.append(probe(it.path)[1])
+        if progress:
+            sys.stderr.write(f"\rtest {k + 1}/{len(items)}")
+            sys.stderr.flush()
     if progress:
         sys.stderr.write("\n")
     return logits_like, labels, lighting, rates, len(read)
 
 
-def _observed(reader, video: Path, pool, read: list) -> object:
+def _observed(reader, video: Path, read: list) -> object:
     """The video's START and END detected, counted in ``read``."""
     read.append(video)
-    return reader.observe(video, pool)
+    return reader.observe(video)
 
 
 def by_frame_rate(fps: Sequence[float], right: Sequence[bool]) -> dict[str, dict]:
@@ -192,7 +190,6 @@ def latency(classifier, video: Path, runs: int, reader=None) -> dict:
     finished before the next run begins, untimed, as DETECT would collect it."""
 
     from mlmd.host import cpu_ticks, python_speed, steal_since
-    from mlmd.runner import detecting
     from mlmd.video import forget_decoded
 
     from .video import probe
@@ -201,30 +198,30 @@ def latency(classifier, video: Path, runs: int, reader=None) -> dict:
     total, decode, infer, objects = [], [], [], []
     lookahead = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lookahead")
 
-    def detected(pool) -> object:
+    def detected() -> object:
         began = time.perf_counter()
-        seen = reader.observe(video, pool)
+        seen = reader.observe(video)
         objects.append(time.perf_counter() - began)
         return seen
 
     waited = []
 
-    def classified(pool):
+    def classified():
         """One classification; the detection begun beside it (None: none), which the
         classifier waits for only where it is unsure (``read_objects_below``)."""
         if reader is None:
             classifier.probabilities(video)
             return None
-        seen = lookahead.submit(detected, pool)
+        seen = lookahead.submit(detected)
         asked = []
         classifier.probabilities(video, observed=lambda: asked.append(1) or seen.result())
         waited.append(bool(asked))
         return seen
 
-    with lookahead, detecting(reader.detector) if reader is not None else nullcontext() as pool:
+    with lookahead:
         for _ in range(3):
             forget_decoded()
-            _finish(classified(pool))
+            _finish(classified())
         objects.clear()
         waited.clear()
         speed = [round(python_speed(), 1)]
@@ -232,7 +229,7 @@ def latency(classifier, video: Path, runs: int, reader=None) -> dict:
         for _ in range(runs):
             forget_decoded()
             t0 = time.perf_counter()
-            beside = classified(pool)
+            beside = classified()
             total.append(time.perf_counter() - t0)
             _finish(beside)  # as DETECT collects it: the next run starts on an idle machine
             forget_decoded()

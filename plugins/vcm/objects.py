@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import tempfile
 from collections.abc import Sequence
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -129,26 +130,32 @@ def check_recorded_by(cell: Path, videos: Sequence[Path]) -> None:
 
 class ObjectReader:
     """A cell's detector reading demo videos' START and END as a job does (no depth, the
-    cell's camera; :func:`mlmd.runner.observe_demo`), for training and benchmarking the
-    classifier outside the runner. ``cell``: the cell config whose camera recorded the
-    demos (for the 320 px renders of the shipped weights' data,
-    ``weights/render_cell_320.yaml``). Use it as a context manager."""
+    cell's camera, the two at once where the detector allows: :func:`mlmd.runner.observe_demo`
+    in :func:`mlmd.runner.detecting`), for training and benchmarking the classifier
+    outside the runner. ``cell``: the cell config whose camera recorded the demos (for the
+    320 px renders of the shipped weights' data, ``weights/render_cell_320.yaml``). Use it
+    as a context manager: it holds the detector and its detection pool until closed."""
 
     def __init__(self, cell: Path) -> None:
         from mlmd.config import load_cell_config
         from mlmd.model import SceneCapture
         from mlmd.plugins import Plugins
+        from mlmd.runner import detecting
 
         self.cell_path = Path(cell)
         config = load_cell_config(self.cell_path)
-        self._data = tempfile.TemporaryDirectory(prefix="mlmd-objects-")
-        self.detector = Plugins.for_cell(config).build(config, "detector", Path(self._data.name))
         k = config.camera.intrinsics.intrinsics()
         blank = np.zeros((k.height, k.width, 3), np.uint8)
         self.capture = SceneCapture(
             blank, np.zeros((k.height, k.width), np.uint16), k, config.camera.pose.pose(), 0.0
         )
-        getattr(self.detector, "activate", lambda: None)()
+        with ExitStack() as held:  # undone at once should any step fail
+            data = held.enter_context(tempfile.TemporaryDirectory(prefix="mlmd-objects-"))
+            self.detector = Plugins.for_cell(config).build(config, "detector", Path(data))
+            getattr(self.detector, "activate", lambda: None)()
+            held.callback(getattr(self.detector, "deactivate", lambda: None))
+            self._pool = held.enter_context(detecting(self.detector))
+            self._held = held.pop_all()
 
     def __enter__(self) -> ObjectReader:
         return self
@@ -157,29 +164,25 @@ class ObjectReader:
         self.close()
 
     def close(self) -> None:
-        getattr(self.detector, "deactivate", lambda: None)()
-        self._data.cleanup()
+        """The pool shut down, the detector deactivated, its data folder removed."""
+        self._held.close()
 
-    def observe(self, video: Path, pool=None) -> ObservedDemo:
-        """The video's key frames with START and END detected (PAUSE frames unread);
-        ``pool``: detect the two at once there (:func:`mlmd.runner.detecting`)."""
+    def observe(self, video: Path) -> ObservedDemo:
+        """The video's key frames with START and END detected (PAUSE frames unread)."""
         from mlmd.jobfiles import probe_video
         from mlmd.runner import observe_demo
 
-        return observe_demo(probe_video(Path(video)), self.detector, self.capture, False, pool)
+        return observe_demo(probe_video(Path(video)), self.detector, self.capture, False, self._pool)
 
-    def read(self, video: Path, pool=None) -> np.ndarray:
+    def read(self, video: Path) -> np.ndarray:
         """:func:`demo_objects` of a video."""
-        return demo_objects(self.observe(video, pool))
+        return demo_objects(self.observe(video))
 
     def read_all(self, videos: Sequence[Path], progress=None) -> np.ndarray:
         """(N, ``OBJECT_FEATURES``) of videos; ``progress(done, total)`` after each."""
-        from mlmd.runner import detecting
-
         rows = []
-        with detecting(self.detector) as pool:
-            for k, video in enumerate(videos):
-                rows.append(self.read(video, pool))
-                if progress is not None:
-                    progress(k + 1, len(videos))
+        for k, video in enumerate(videos):
+            rows.append(self.read(video))
+            if progress is not None:
+                progress(k + 1, len(videos))
         return np.stack(rows) if rows else np.zeros((0, OBJECT_FEATURES), np.float32)
