@@ -170,11 +170,7 @@ def _objects_head(path: Path, saved: dict, classes: int) -> tuple[ObjectsHead, t
             f"computes {OBJECT_FEATURES}: fit a new one with "
             f"'mlmd train vcm DATA --base {path} --cell CELL ...'",
         )
-    head = ObjectsHead(classes, members=int(saved["members"]))
-    head.load_state_dict(saved["state_dict"])
-    head.eval()
-    a, b = saved["pool_weights"]
-    return head, (float(a), float(b))
+    return _with_weights(ObjectsHead(classes, members=int(saved["members"])), saved["state_dict"], saved)
 
 
 def _changes_head(path: Path, saved: dict, classes: int) -> tuple[ChangesHead, tuple[float, float]]:
@@ -201,7 +197,12 @@ def _changes_head(path: Path, saved: dict, classes: int) -> tuple[ChangesHead, t
     state = saved["state_dict"]
     if "members" not in saved:  # a one-MLP head from before session 18: its keys name no member
         state = {k.replace("net.", "nets.0.", 1) if k.startswith("net.") else k: v for k, v in state.items()}
-    head = ChangesHead(classes, scales, members=members)
+    return _with_weights(ChangesHead(classes, scales, members=members), state, saved)
+
+
+def _with_weights(head, state: dict, saved: dict):
+    """A head of a weights file with its state loaded, in eval mode, and the pool weights
+    (network, head) the file fused it with."""
     head.load_state_dict(state)
     head.eval()
     a, b = saved["pool_weights"]
