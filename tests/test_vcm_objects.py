@@ -292,3 +292,21 @@ def test_the_bench_reads_the_test_demos_objects_as_a_job_and_times_the_wait(rend
     assert timed["runs"] == 2 and timed["objects_waited_for"] is True
     # the wait is in each run: begun inside it, the detection ends before it does
     assert 0 < timed["objects_median_ms"] <= timed["median_ms"]
+
+
+def test_read_always_means_always_even_where_the_others_round_to_certainty(with_objects, toy, monkeypatch):
+    video = next(toy.rglob("*.mp4"))
+    classifier = VcmClassifier({"weights": str(with_objects[1]), "threads": 1})
+    real = classifier._fused
+
+    def certain_without_objects(p, changes, objects=None):
+        if objects is not None:
+            return real(p, changes, objects)
+        return {name: float(name == "rearrange") for name in real(p, changes)}
+
+    monkeypatch.setattr(classifier, "_fused", certain_without_objects)
+    asked = []
+    classifier.probabilities(
+        video, observed=lambda: asked.append(1) or _observed(video, [CONTAINER], [CONTAINER])
+    )
+    assert asked == [1]

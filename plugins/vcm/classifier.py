@@ -359,11 +359,9 @@ class VcmClassifier(Component):
         p = self._network(self._clip_of(decoded))
         changes = self._changes_of(decoded)
         probs = self._fused(p, changes)
-        if (
-            observed is None
-            or self._loaded().objects is None
-            or max(probs.values()) >= self.read_objects_below
-        ):
+        # 1 reads them always, a fused output that rounds to certainty included
+        sure = self.read_objects_below < 1.0 and max(probs.values()) >= self.read_objects_below
+        if observed is None or self._loaded().objects is None or sure:
             return probs
         from .objects import demo_objects
 
